@@ -1,0 +1,2 @@
+"""bushframe: nonlinear dynamics of hydraulic bushings."""
+__version__ = "0.1.0"
