@@ -47,11 +47,14 @@ class Prepared:
     K0: np.ndarray  #: constant part of the Jacobian (B, m, m)
     areas: np.ndarray  #: transformer areas (B, n_tr)
     linear_unknowns: bool
+    vdep: list  #: mechanical positions whose force depends on velocity in this batch
+    vstatic: list  #: the others
 
     def take(self, idx: np.ndarray) -> "Prepared":
         """The same batch restricted to rows ``idx`` (row compaction in sweeps)."""
         return Prepared(len(idx), [{k: v[idx] for k, v in ep.items()} for ep in self.eparams],
-                        self.K0[idx], self.areas[idx], self.linear_unknowns)
+                        self.K0[idx], self.areas[idx], self.linear_unknowns,
+                        self.vdep, self.vstatic)
 
 
 class Assembly:
@@ -245,7 +248,11 @@ class Assembly:
             if problems:
                 raise self.network.error(e.path, f"element {e.name!r} ({e.type_name}): " + "; ".join(problems),
                                          "change the parameters so that the element is physically admissible")
-        return Prepared(B, eparams, K0, areas, self.linear_in_unknowns)
+        vdep = [k for k in self.vdep if els[self.mech[k]].element.uses_velocity(eparams[self.mech[k]])]
+        vstatic = [k for k in range(len(self.mech)) if k not in vdep]
+        linear = all(type(els[self.mech[k]].element).linear for k in vdep) and \
+            all(type(els[i].element).linear for i in self.res)
+        return Prepared(B, eparams, K0, areas, linear, vdep, vstatic)
 
     # ------------------------------------------------------------------ time domain
     def rest_state(self, prep: Prepared) -> np.ndarray:
@@ -283,64 +290,92 @@ class Assembly:
         U[:, 2:] = z[:, self.zu]
         return U[:, self.mech_a] - U[:, self.mech_b]
 
-    def evaluate(self, prep: Prepared, z, y, x, xdot, d, jac: bool = True):
+    def frozen(self, prep: Prepared, z, x, xdot, d) -> dict:
+        """Everything of one instant that does not depend on the unknowns ``y``.
+
+        Forces of the mechanical elements that do not depend on velocity are
+        computed here once per solve; only velocity-dependent elements and
+        resistances are re-evaluated in Newton iterations.
+        """
+        els = self.network.elements
+        B = z.shape[0]
+        U = np.empty((B, self.nm_all))
+        U[:, 0] = 0.0
+        U[:, 1] = x
+        U[:, 2:] = z[:, self.zu]
+        u = U[:, self.mech_a] - U[:, self.mech_b]
+        F = np.empty((B, len(self.mech)))
+        for k in prep.vstatic:
+            i = self.mech[k]
+            zi = z[:, self.zint[i]].T if i in self.zint else None
+            F[:, k] = els[i].element.force(prep.eparams[i], u[:, k], None, d.get(i), zi)
+        return {"z": z, "x": x, "xdot": xdot, "d": d, "u": u, "F": F}
+
+    def evaluate(self, prep: Prepared, fz: dict, y, jac: bool = True):
         """Residual, Jacobian and element through-variables at one instant.
 
         Parameters
         ----------
-        z : ndarray (B, n_states)
+        prep : Prepared
+        fz : dict
+            From :meth:`frozen` (states ``z``, excitation ``x``, ``xdot``,
+            fractional derivatives ``d`` of each fractional element).
         y : ndarray (B, m)
-        x, xdot : ndarray (B,)
-            Excitation displacement [m] and velocity [m/s].
-        d : dict of int to ndarray
-            Fractional derivative of each fractional element (element index -> (B,)).
+            Algebraic unknowns.
 
         Returns
         -------
         r : ndarray (B, m)
+            Residual.
         J : ndarray (B, m, m) or None
-        F_mech : ndarray (B, n_mech)
+            Jacobian ``dr/dy``.
+        F : ndarray (B, n_mech)
             Force of every mechanical element [N].
+        Rm : ndarray (B, nm_all)
+            Net force required at every mechanical node; column 1 is ``F_T``.
         """
         els = self.network.elements
-        U, V, P = self.node_values(z, x, xdot, y)
-        u = U[:, self.mech_a] - U[:, self.mech_b]
-        v = V[:, self.mech_a] - V[:, self.mech_b]
+        z, u, d = fz["z"], fz["u"], fz["d"]
         B = z.shape[0]
-        F = np.empty((B, len(self.mech)))
-        Fv = np.zeros((B, len(self.mech))) if jac else None
-        for k, i in enumerate(self.mech):
+        V = np.empty((B, self.nm_all))
+        V[:, 0] = 0.0
+        V[:, 1] = fz["xdot"]
+        V[:, 2:] = y[:, self.iv]
+        P = np.empty((B, self.nh_all))
+        P[:, 0] = 0.0
+        P[:, 1:] = y[:, self.ip]
+        v = V[:, self.mech_a] - V[:, self.mech_b]
+        F = fz["F"].copy()
+        Fv = {}
+        for k in prep.vdep:
+            i = self.mech[k]
             el = els[i].element
             zi = z[:, self.zint[i]].T if i in self.zint else None
-            di = d.get(i)
-            F[:, k] = el.force(prep.eparams[i], u[:, k], v[:, k], di, zi)
-            if jac and k in self.vdep:
-                Fv[:, k] = el.partials(prep.eparams[i], u[:, k], v[:, k], di, zi)[1]
-        dp_tr = P[:, self.tr_ha] - P[:, self.tr_hb]
-        Ftr = prep.areas * dp_tr
-        vtr = V[:, self.tr_ma] - V[:, self.tr_mb]
-        Qtr = prep.areas * vtr
+            F[:, k] = el.force(prep.eparams[i], u[:, k], v[:, k], d.get(i), zi)
+            if jac:
+                Fv[k] = el.partials(prep.eparams[i], u[:, k], v[:, k], d.get(i), zi)[1]
+        Ftr = prep.areas * (P[:, self.tr_ha] - P[:, self.tr_hb])
+        Qtr = prep.areas * (V[:, self.tr_ma] - V[:, self.tr_mb])
         qb = np.concatenate([y[:, self.iqr], z[:, self.zq], y[:, self.iqc]], axis=1)
         Rm = F @ self.Dm + Ftr @ self.Dtm           # (B, nm_all): net force required at each node
         Ch = Qtr @ self.Dth + qb @ self.Dbr          # (B, nh_all): net inflow at each node
         dpb = P[:, self.br_a] - P[:, self.br_b]
         nr = len(self.res)
         rres = np.empty((B, nr))
-        dres = np.empty((B, nr)) if jac else None
+        dres = []
         for k, i in enumerate(self.res):
             el = els[i].element
             q = y[:, self.iqr[k]]
             rres[:, k] = dpb[:, k] - el.pressure_drop(prep.eparams[i], q)
             if jac:
-                dres[:, k] = el.dpressure_drop(prep.eparams[i], q)
+                dres.append(el.dpressure_drop(prep.eparams[i], q))
         rcom = dpb[:, nr + len(self.ine):] - z[:, self.zs]
         r = np.concatenate([Rm[:, 2:], Ch[:, 1:], rres, rcom], axis=1)
         J = None
         if jac:
             J = prep.K0.copy()
-            for k in self.vdep:
+            for k, fv in Fv.items():
                 a, b = self.mech_a[k] - 2, self.mech_b[k] - 2
-                fv = Fv[:, k]
                 if a >= 0:
                     J[:, a, a] += fv
                 if b >= 0:
@@ -350,54 +385,63 @@ class Assembly:
                     J[:, b, a] -= fv
             nmf, nhf = len(self.mech_free), len(self.hyd_free)
             for k in range(nr):
-                J[:, nmf + nhf + k, self.iqr[k]] -= dres[:, k]
-        return r, J, F, Rm, P
+                J[:, nmf + nhf + k, self.iqr[k]] -= dres[k]
+        return r, J, F, Rm
 
-    def solve(self, prep: Prepared, z, x, xdot, d, y0, tol: float = 1e-12, maxiter: int = 30):
+    def solve(self, prep: Prepared, z, x, xdot, d, y0, tol: float = 1e-7, maxiter: int = 40,
+              forces: bool = False):
         """Solve the algebraic equations for ``y`` by batched Newton iteration.
+
+        Newton stops when the largest relative update is below ``tol`` (the
+        error after that update is of order ``tol^2`` by quadratic
+        convergence); networks linear in the unknowns take one step.
 
         Returns
         -------
         y : ndarray (B, m)
-        F_mech : ndarray (B, n_mech)
-        Rm : ndarray (B, nm_all)
-            Net force at each mechanical node; column 1 is the force needed at
-            the excitation node, the transmitted force ``F_T``.
-        P : ndarray (B, nh_all)
-            Node pressures [Pa].
         ok : ndarray of bool (B,)
-            Rows whose Newton iteration converged.
+            Rows whose iteration converged to finite values.
+        extra : tuple or None
+            With ``forces=True``: ``(F, Rm)`` evaluated at the solution (element
+            forces and net node forces, column 1 of ``Rm`` being ``F_T``).
         """
-        y = y0.copy()
-        ok = np.ones(z.shape[0], dtype=bool)
-        if self.m == 0:
-            r, J, F, Rm, P = self.evaluate(prep, z, y, x, xdot, d, jac=False)
-            return y, F, Rm, P, ok
-        scale = None
-        for it in range(maxiter):
-            r, J, F, Rm, P = self.evaluate(prep, z, y, x, xdot, d)
-            try:
-                dy = np.linalg.solve(J, r[..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                dy = _lstsq_rows(J, r)
-            y = y - dy
-            if prep.linear_unknowns:
-                break
-            if scale is None:
-                scale = np.abs(y) + 1e-300
-            step = np.max(np.abs(dy) / (np.abs(y) + 1e-9 * np.max(np.abs(y), axis=0, keepdims=True) + 1e-300),
-                          axis=1)
-            if np.all(step < tol ** 0.5 * 1e-2) or np.all(step < tol):
-                break
-        else:
-            ok = step < 1e-6
-        r, _, F, Rm, P = self.evaluate(prep, z, y, x, xdot, d, jac=False)
-        ok &= np.all(np.isfinite(y), axis=1)
-        return y, F, Rm, P, ok
+        fz = self.frozen(prep, z, x, xdot, d)
+        y = y0
+        B = z.shape[0]
+        ok = np.ones(B, dtype=bool)
+        if self.m:
+            for it in range(maxiter):
+                r, J, _, _ = self.evaluate(prep, fz, y)
+                try:
+                    dy = np.linalg.solve(J, r[..., None])[..., 0]
+                except np.linalg.LinAlgError:
+                    dy = _lstsq_rows(J, r)
+                y = y - dy
+                if prep.linear_unknowns:
+                    break
+                ref = np.abs(y) + 1e-9 * np.max(np.abs(y), axis=0, keepdims=True) + 1e-300
+                step = np.max(np.abs(dy) / ref, axis=1)
+                if np.all(step < tol):
+                    break
+            else:
+                ok = step < 1e-4
+            ok &= np.all(np.isfinite(y), axis=1)
+        extra = None
+        if forces:
+            _, _, F, Rm = self.evaluate(prep, fz, y, jac=False)
+            extra = (F, Rm)
+        return y, ok, extra
 
-    def derivatives(self, prep: Prepared, z, y, x, xdot, d, P) -> np.ndarray:
+    def pressures(self, y) -> np.ndarray:
+        """Node pressures (B, nh_all) with the ground column 0."""
+        P = np.zeros((y.shape[0], self.nh_all))
+        P[:, 1:] = y[:, self.ip]
+        return P
+
+    def derivatives(self, prep: Prepared, z, y, x, xdot, d) -> np.ndarray:
         """State derivatives dz/dt (B, n_states) given the solved unknowns."""
         els = self.network.elements
+        P = self.pressures(y)
         dz = np.empty_like(z)
         dz[:, self.zu] = y[:, self.iv]
         nr = len(self.res)
@@ -421,13 +465,13 @@ class Assembly:
         z = self.rest_state(prep)
         zero = np.zeros(prep.B)
         d = {i: zero for i in self.frac}
-        y, *_ , ok = self.solve(prep, z, zero, zero, d, np.zeros((prep.B, self.m)))
+        y, ok, _ = self.solve(prep, z, zero, zero, d, np.zeros((prep.B, self.m)), tol=1e-12)
         if not np.all(ok):
             raise NetworkError(f"{self.network.source}: the network has no consistent rest state "
                                f"(Newton failed at x = 0)")
         # numeric regularity of the Jacobian at rest
         if self.m:
-            _, J, *_ = self.evaluate(prep, z, y, zero, zero, d)
+            _, J, *_ = self.evaluate(prep, self.frozen(prep, z, zero, zero, d), y)
             Js = J / np.maximum(np.abs(J).max(axis=2, keepdims=True), 1e-300)   # equilibrate rows
             Js = Js / np.maximum(np.abs(Js).max(axis=1, keepdims=True), 1e-300)  # and columns
             cond = np.linalg.cond(Js)

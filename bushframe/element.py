@@ -191,6 +191,16 @@ class MechanicalElement(Element):
     #: Which inputs the force depends on, among "u", "v", "d" (structural analysis).
     depends_on: ClassVar[tuple[str, ...]] = ("u", "v", "d")
 
+    def uses_velocity(self, p: Params) -> bool:
+        """Whether the force depends on the velocity for these parameter values.
+
+        Default: ``"v" in depends_on``. Elements whose velocity dependence is
+        parameter-dependent (the fractional damper is viscous only at
+        ``alpha = 1``) override this; the answer lets the solver evaluate
+        velocity-independent forces once per instant.
+        """
+        return "v" in self.depends_on
+
     def force(self, p: Params, u, v, d, z):
         """Force transmitted [N].
 

@@ -27,9 +27,13 @@ class FractionalDamper(MechanicalElement):
     fractional = "alpha"
     depends_on = ("v", "d")
 
+    def uses_velocity(self, p):
+        return bool(np.any(np.asarray(p["alpha"]) == 1.0))
+
     def force(self, p, u, v, d, z):
-        viscous = p["alpha"] == 1.0
-        return p["eta"] * np.where(viscous, v, d)
+        if v is None:  # velocity-independent evaluation (no row has alpha = 1)
+            return p["eta"] * d
+        return p["eta"] * np.where(p["alpha"] == 1.0, v, d)
 
     def partials(self, p, u, v, d, z):
         viscous = p["alpha"] == 1.0

@@ -158,9 +158,10 @@ def solve_rk4gl(asm: Assembly, prep: Prepared, freq_hz: np.ndarray, amp_pp_m: np
             for j, i in enumerate(asm.frac):
                 T_new.append(engines[j].push(u1[:, j]))
                 d[i] = cfac[j] * (u1[:, j] + T_cur[j])
-            y, F, Rm, P, ok = asm.solve(P_, z, x1, v1, d, y)
+            y, ok, (F, Rm) = asm.solve(P_, z, x1, v1, d, y, forces=True)
             bad |= ~ok
             FT[:, k] = Rm[:, 1]
+            P = asm.pressures(y)
             if asm.nh_all > 1:
                 np.minimum(pmin, P[:, 1:].min(axis=1), out=pmin)
             if rec is not None:
@@ -169,27 +170,27 @@ def solve_rk4gl(asm: Assembly, prep: Prepared, freq_hz: np.ndarray, amp_pp_m: np
                 rec["P"][:, k] = P
                 rec["z"][:, k] = z
                 rec["F_tr"][:, k] = P_.areas * (P[:, asm.tr_ha] - P[:, asm.tr_hb])
-            k1 = asm.derivatives(P_, z, y, x1, v1, d, P)
+            k1 = asm.derivatives(P_, z, y, x1, v1, d)
             # stages 2 and 3 (half-step history)
             zs = z + 0.5 * hh * k1
             u = disp(zs, x2)
             d = {i: cfac[j] * (u[:, j] + 0.5 * (T_cur[j] + T_new[j])) for j, i in enumerate(asm.frac)}
-            y2, F, Rm, P, ok = asm.solve(P_, zs, x2, v2, d, y)
+            y2, ok, _ = asm.solve(P_, zs, x2, v2, d, y)
             bad |= ~ok
-            k2 = asm.derivatives(P_, zs, y2, x2, v2, d, P)
+            k2 = asm.derivatives(P_, zs, y2, x2, v2, d)
             zs = z + 0.5 * hh * k2
             u = disp(zs, x2)
             d = {i: cfac[j] * (u[:, j] + 0.5 * (T_cur[j] + T_new[j])) for j, i in enumerate(asm.frac)}
-            y3, F, Rm, P, ok = asm.solve(P_, zs, x2, v2, d, y2)
+            y3, ok, _ = asm.solve(P_, zs, x2, v2, d, y2)
             bad |= ~ok
-            k3 = asm.derivatives(P_, zs, y3, x2, v2, d, P)
+            k3 = asm.derivatives(P_, zs, y3, x2, v2, d)
             # stage 4 (history ending at t_n + h)
             zs = z + hh * k3
             u = disp(zs, x4)
             d = {i: cfac[j] * (u[:, j] + T_new[j]) for j, i in enumerate(asm.frac)}
-            y4, F, Rm, P, ok = asm.solve(P_, zs, x4, v4, d, y3)
+            y4, ok, _ = asm.solve(P_, zs, x4, v4, d, y3)
             bad |= ~ok
-            k4 = asm.derivatives(P_, zs, y4, x4, v4, d, P)
+            k4 = asm.derivatives(P_, zs, y4, x4, v4, d)
             z = z + hh / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
             T_cur = T_new
             y = y4
