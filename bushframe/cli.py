@@ -181,6 +181,23 @@ def validate(model_file: Path = typer.Argument(..., help="model file (YAML)")):
               f"{'linear' if m.is_linear() else 'nonlinear'}, default method {m.default_method()}")
 
 
+def _register_extensions() -> None:
+    """Commands that live in their own modules (fit, study, plot) add themselves here."""
+    import importlib
+
+    for mod in ("bushframe.cli_fit",):
+        try:
+            module = importlib.import_module(mod)
+        except ModuleNotFoundError as exc:
+            if exc.name != mod:
+                raise
+            continue
+        module.register(app)
+
+
+_register_extensions()
+
+
 def main() -> None:
     """Console-script entry point."""
     try:
