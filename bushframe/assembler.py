@@ -211,7 +211,7 @@ class Assembly:
                 msgs.append(f"element {els[i].name!r}: its flow is not determined by the network")
         first = self.network.elements[0].path if self.network.elements else ()
         raise self.network.error(first[:1] if first else (), "the network cannot be assembled: " + "; ".join(msgs),
-                                 "check the node names and add the missing element; see docs/models.md")
+                                 "check the node names and add the missing element (docs: Theory, network formulation)")
 
     # ------------------------------------------------------------------ batch
     def prepare(self, values: dict[str, np.ndarray], B: int) -> Prepared:

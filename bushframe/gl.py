@@ -256,6 +256,20 @@ def _fmt_bytes(b: float) -> str:
     return f"{b / 2**30:.2f} GiB" if b >= 2**28 else f"{b / 2**20:.1f} MiB"
 
 
+def _compact_rows(a: np.ndarray, mask: np.ndarray, c0: int, c1: int) -> np.ndarray:
+    """Move the kept rows of ``a`` to its top, in place, and return the view.
+
+    Only columns ``c0:c1`` are moved (the others are dead or not yet
+    written). Working in place avoids touching fresh memory, which is slow
+    (page faults) for the large history buffers.
+    """
+    rows = np.flatnonzero(mask)
+    for i, src in enumerate(rows):      # src >= i: never overwrites an unread row
+        if src != i:
+            a[i, c0:c1] = a[src, c0:c1]
+    return a[:rows.size]
+
+
 class HistoryEngine(ABC):
     """Batched GL history sums ``T(m)`` for ``B`` independent rows.
 
@@ -450,7 +464,7 @@ class DirectHistory(HistoryEngine):
         return np.einsum("bj,bj->b", hist, self._wrev_rows[:, L - J:L])
 
     def _keep(self, mask, used):
-        self._u = self._u[mask]
+        self._u = _compact_rows(self._u, mask, 0, self.n)
         self._wrev_u = self._wrev_u[used]
         self._set_rows()
 
@@ -600,8 +614,12 @@ class FastHistory(HistoryEngine):
             self._acc[b0:b1, m:end] += y[:, :width]
 
     def _keep(self, mask, used):
-        self._u = self._u[mask]
-        self._acc = self._acc[mask]
+        # copy only the live parts: samples pushed so far, pending far sums
+        n, r = self.n, self._r
+        top = self._levels[-1] if self._levels else 0
+        hi = max(n + 1, min(self.n_max + 1, n + 2 * top))  # pending sums in (n, hi)
+        self._u = _compact_rows(self._u, mask, 0, n + r - 1)
+        self._acc = _compact_rows(self._acc, mask, n + 1, hi)
         if len(used) != self._w_u.shape[0]:
             self._w_u = self._w_u[used]
             self._wnear_u = self._wnear_u[used]

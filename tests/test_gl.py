@@ -270,6 +270,32 @@ def test_keep_down_to_one_shared_order():
     assert np.max(np.abs(t_dir[rows, :1500] - ref) / (scale[:, :1500] + np.abs(u[rows]))) < 1e-11
 
 
+def test_repeated_keep_at_block_boundaries():
+    rng = np.random.default_rng(5)
+    B, N = 9, 3000
+    alpha = rng.uniform(0.1, 0.9, B)
+    u = rng.standard_normal((B, N))
+    engines = [DirectHistory(alpha, N, batch=B), FastHistory(alpha, N, batch=B, near=16),
+               FastHistory(alpha, N, 1500, batch=B, near=32)]
+    rows = np.arange(B)
+    outs = [np.full((B, N + 1), np.nan) for _ in engines]
+    drops = {1024: [0], 2048: [3, 4], 2500: [8]}
+    for k in range(N):
+        if k in drops:
+            mask = ~np.isin(rows, drops[k])
+            rows = rows[mask]
+            for e in engines:
+                e.keep(mask)
+        for e, out in zip(engines, outs):
+            out[rows, k + 1] = e.push(u[rows, k])
+    assert list(rows) == [1, 2, 5, 6, 7]
+    ref_full = (gl_derivative(u, alpha, 1.0) - u)[rows, 1:]
+    ref_trunc = (gl_derivative(u, alpha, 1.0, 1500) - u)[rows, 1:]
+    for out, ref in zip(outs, (ref_full, ref_full, ref_trunc)):
+        err = np.abs(out[rows, 1:N] - ref) / (np.abs(ref) + np.abs(u[rows, 1:]) + 1.0)
+        assert np.max(err) < 1e-12
+
+
 def test_engine_scalar_alpha_batch_and_shapes():
     for cls in (DirectHistory, FastHistory):
         e = cls(0.5, 10)

@@ -1,0 +1,18 @@
+"""Shared fixtures: paths to the shipped model files and data."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+MODEL_DEFS = ROOT / "model_defs"
+MODEL_NAMES = ["I", "II", "III", "IV-0", "IV-1", "IV-2"]
+DATA_CSV = ROOT / "examples" / "data" / "measured_dynamic_stiffness.csv"
+
+
+@pytest.fixture
+def model_path():
+    def _p(name: str) -> Path:
+        return MODEL_DEFS / f"{name}.yaml"
+    return _p
