@@ -339,6 +339,17 @@ def check_parameter_bounds(net: Network, origin: str | None = None) -> None:
                 if origin:
                     raise InputError(msg + f" (set by {origin})", file=net.source, hint=hint)
                 raise net.error(path, msg, hint)
+    # cross-parameter checks of each element (e.g. monotone cubic volume law)
+    amps = sorted({float(a) for p in net.parameters.values() if p.is_table for a in p.table_amplitudes}) or [1e-3]
+    values = net.parameters.evaluate(np.asarray(amps))
+    for el in net.elements:
+        problems = el.element.check(el.resolve(values, (len(amps),)))
+        if problems:
+            msg = f"element {el.name!r} ({el.type_name}): " + "; ".join(problems)
+            hint = "change the parameters so that the element is physically admissible"
+            if origin:
+                raise InputError(msg + f" (set by {origin})", file=net.source, hint=hint)
+            raise net.error(el.path, msg, hint)
 
 
 def load_network(path: str | Path, *, text: str | None = None) -> tuple[Network, str]:
