@@ -1,12 +1,26 @@
 """The ``bushframe`` command line, thin over the Python API.
 
-Exit codes: 0 success; 2 bad input (model file, data file, flags); 3 the
-run finished but some points did not converge (they are marked in the
-output); 4 a plugin failed; 130 interrupted.
+Exit codes (the same for every command):
+
+==== =====================================================================
+0    success
+1    internal error (a bug: rerun with --verbose for the traceback, report it)
+2    bad input: model file, data file, flags, or a sweep too large for memory
+3    the run finished but some points did not converge (they are marked in
+     the output with converged = false and empty values)
+4    an element plugin failed to load or breaks the plugin contract
+130  interrupted (Ctrl-C or SIGTERM); finished points are kept in
+     OUT/stiffness.partial.csv and OUT/run.partial.json
+==== =====================================================================
 """
 from __future__ import annotations
 
+import contextlib
+import os
+import re
+import signal
 import sys
+import traceback
 from pathlib import Path
 from typing import List, Optional
 
@@ -17,37 +31,64 @@ from rich.markup import escape
 
 from .errors import BushframeError, InputError, PluginError
 
-__all__ = ["app", "main", "parse_freqs", "parse_amplitudes"]
+__all__ = ["app", "main", "parse_freqs", "parse_amplitudes", "parse_size", "EXIT_OK", "EXIT_INTERNAL",
+           "EXIT_INPUT", "EXIT_NOT_CONVERGED", "EXIT_PLUGIN", "EXIT_INTERRUPT"]
 
 EXIT_OK, EXIT_INPUT, EXIT_NOT_CONVERGED, EXIT_PLUGIN, EXIT_INTERRUPT = 0, 2, 3, 4, 130
+EXIT_INTERNAL = 1
+
+EXIT_CODES_HELP = ("Exit codes: 0 ok; 1 internal error (a bug, report it); 2 bad input (model or data "
+                   "file, flags, sweep too large); 3 some points did not converge; 4 plugin error; "
+                   "130 interrupted (finished points kept in OUT/stiffness.partial.csv).")
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
-                  help="bushframe: amplitude-dependent dynamic stiffness of hydraulic bushings.")
-err = Console(stderr=True, highlight=False, markup=False)
-out = Console(highlight=False, markup=False)
+                  help="bushframe: amplitude-dependent dynamic stiffness of hydraulic bushings.\n\n"
+                       "\b\nExamples:\n"
+                       "  bushframe validate model_defs/IV-1.yaml\n"
+                       "  bushframe run model_defs/IV-1.yaml --jobs 2 --data examples/data/measured_dynamic_stiffness.csv\n"
+                       "  bushframe plot out/stiffness.csv --data examples/data/measured_dynamic_stiffness.csv\n"
+                       "  bushframe elements\n\n" + EXIT_CODES_HELP)
+err = Console(stderr=True, highlight=False, markup=False, soft_wrap=True)
+out = Console(highlight=False, markup=False, soft_wrap=True)
 
+QUIET_HELP = "print nothing but errors"
+VERBOSE_HELP = "print settings, chunks, per-point warnings and, on an internal error, the traceback"
+
+
+# ---------------------------------------------------------------------------
+# argument parsing
+# ---------------------------------------------------------------------------
 
 def parse_freqs(text: str) -> np.ndarray:
     """``"1:50:1"`` (inclusive) or ``"1,2,5"`` -> frequencies [Hz]."""
+    hint = "give start:stop:step in Hz (stop included), e.g. 1:50:1, or a comma list 5,10,20"
     try:
         if ":" in text:
             parts = [float(p) for p in text.split(":")]
             if len(parts) == 2:
                 parts.append(1.0)
-            if len(parts) != 3 or parts[2] <= 0:
+            if len(parts) != 3:
                 raise ValueError
-            start, stop, step = parts
-            n = int(np.floor((stop - start) / step + 1e-9)) + 1
-            if n < 1 or n > 1_000_000:
-                raise ValueError
-            vals = start + step * np.arange(n)
         else:
             vals = np.array([float(p) for p in text.split(",") if p.strip()])
     except ValueError:
-        raise InputError(f"--freqs {text!r} is not a frequency list", file="command line",
-                         hint="give start:stop:step in Hz (stop included), e.g. 1:50:1, or a comma list 5,10,20") from None
+        raise InputError(f"--freqs {text!r} is not a frequency list", file="command line", hint=hint) from None
+    if ":" in text:
+        start, stop, step = parts
+        if not all(np.isfinite(parts)):
+            raise InputError(f"--freqs {text!r}: start, stop and step must be finite", file="command line", hint=hint)
+        if step <= 0:
+            raise InputError(f"--freqs {text!r}: the step {step:g} must be positive", file="command line", hint=hint)
+        if stop < start:
+            raise InputError(f"--freqs {text!r}: stop {stop:g} is below start {start:g}", file="command line",
+                             hint=hint)
+        n = int(np.floor((stop - start) / step + 1e-9)) + 1
+        if n > 1_000_000:
+            raise InputError(f"--freqs {text!r} gives {n:,} frequencies, more than 1,000,000",
+                             file="command line", hint="use a larger step")
+        vals = start + step * np.arange(n)
     if vals.size == 0 or not np.all(np.isfinite(vals)) or np.any(vals <= 0):
-        raise InputError(f"--freqs {text!r}: frequencies must be positive", file="command line",
+        raise InputError(f"--freqs {text!r}: frequencies must be positive and finite", file="command line",
                          hint="e.g. --freqs 1:50:1")
     return vals
 
@@ -60,130 +101,434 @@ def parse_amplitudes(text: str) -> np.ndarray:
         raise InputError(f"--amplitudes {text!r} is not a list of numbers", file="command line",
                          hint="peak-to-peak amplitudes in mm, e.g. 0.1,0.5,1.0,2.0") from None
     if vals.size == 0 or not np.all(np.isfinite(vals)) or np.any(vals <= 0):
-        raise InputError(f"--amplitudes {text!r}: amplitudes must be positive", file="command line",
+        raise InputError(f"--amplitudes {text!r}: amplitudes must be positive and finite", file="command line",
                          hint="peak-to-peak amplitudes in mm, e.g. 0.1,0.5,1.0,2.0")
     return vals * 1e-3
 
 
+_SIZE = re.compile(r"\s*([0-9]*\.?[0-9]+(?:[eE][+-]?[0-9]+)?)\s*([kKMGT]i?B|B)?\s*")
+_SIZE_FACTORS = {None: 1, "B": 1, "kB": 1e3, "KB": 1e3, "MB": 1e6, "GB": 1e9, "TB": 1e12,
+                 "KiB": 2**10, "kiB": 2**10, "MiB": 2**20, "GiB": 2**30, "TiB": 2**40}
+
+
+def parse_size(text: str) -> float:
+    """``"8GiB"``, ``"500 MB"`` or a number of bytes -> bytes."""
+    m = _SIZE.fullmatch(text or "")
+    if m is None or m.group(2) not in _SIZE_FACTORS or float(m.group(1)) <= 0:
+        raise InputError(f"--max-memory {text!r} is not a memory size", file="command line",
+                         hint="e.g. --max-memory 8GiB or --max-memory 500MB")
+    return float(m.group(1)) * _SIZE_FACTORS[m.group(2)]
+
+
+# ---------------------------------------------------------------------------
+# error handling shared by the commands
+# ---------------------------------------------------------------------------
+
 def _fail(exc: Exception) -> None:
+    """Print a user error (no traceback) and exit with its code (4 plugin, else 2)."""
     if isinstance(exc, PluginError):
         err.print(f"[bold red]plugin error:[/] {escape(str(exc))}", markup=True)
         raise typer.Exit(EXIT_PLUGIN)
-    err.print(f"[bold red]error:[/] {escape(str(exc))}", markup=True)
+    text = str(exc)
+    if isinstance(exc, KeyError) and exc.args:
+        text = str(exc.args[0])
+    err.print(f"[bold red]error:[/] {escape(text)}", markup=True)
     raise typer.Exit(EXIT_INPUT)
 
 
-@app.command()
+def _internal(exc: BaseException, verbose: bool) -> None:
+    """An exception that is not a user error: a bug. One message, the traceback with --verbose."""
+    if verbose:
+        err.print("".join(traceback.format_exception(type(exc), exc, exc.__traceback__)))
+    err.print(f"[bold red]internal error:[/] {escape(type(exc).__name__)}: {escape(str(exc))}", markup=True)
+    err.print("  this is a bug in bushframe or in an element plugin; rerun with --verbose for the traceback "
+              "and report it with the model file")
+    raise typer.Exit(EXIT_INTERNAL)
+
+
+@contextlib.contextmanager
+def _guard(verbose: bool = False):
+    """User errors -> message and exit 2/4; Ctrl-C -> 130; anything else -> internal error, exit 1."""
+    try:
+        with np.errstate(all="ignore"):
+            yield
+    except typer.Exit:
+        raise
+    except (BushframeError, KeyError) as exc:
+        _fail(exc)
+    except KeyboardInterrupt:
+        err.print("interrupted")
+        raise typer.Exit(EXIT_INTERRUPT)
+    except MemoryError as exc:
+        err.print(f"[bold red]error:[/] out of memory ({escape(str(exc))})", markup=True)
+        err.print("  hint: fewer points per chunk (--chunk-rows), fewer --jobs, or smaller "
+                  "--points-per-period / --max-periods")
+        raise typer.Exit(EXIT_INPUT)
+    except Exception as exc:  # noqa: BLE001 - the CLI boundary: never a bare traceback
+        _internal(exc, verbose)
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """Turn SIGTERM into KeyboardInterrupt while a sweep runs (partial results are kept the same way)."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+    try:
+        old = signal.signal(signal.SIGTERM, handler)
+    except (ValueError, OSError):  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+class _Progress:
+    """A rich progress bar on stderr when it is a terminal (and not --quiet); otherwise silent."""
+
+    def __init__(self, enabled: bool, total: int, label: str):
+        self.bar = None
+        if enabled and err.is_terminal:
+            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,  # noqa: PLC0415
+                                       TimeElapsedColumn, TimeRemainingColumn)
+            self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                                TextColumn("points"), TimeElapsedColumn(), TimeRemainingColumn(),
+                                console=err, transient=True)
+            self.task = self.bar.add_task(label, total=total)
+
+    def __enter__(self):
+        if self.bar is not None:
+            self.bar.start()
+        return self
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.stop()
+        return False
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.bar is not None:
+            self.bar.update(self.task, completed=done, total=total)
+
+
+# ---------------------------------------------------------------------------
+# commands
+# ---------------------------------------------------------------------------
+
+def _solver_settings(model, meth, points_per_period, max_periods, tolerance, history, quiet):
+    from .solvers.rk4gl import RK4GLSettings  # noqa: PLC0415
+    from .sweep import check_settings, default_settings  # noqa: PLC0415
+
+    given = {"--points-per-period": points_per_period, "--max-periods": max_periods,
+             "--tolerance": tolerance, "--history": history}
+    if meth != "rk4gl":
+        ignored = [k for k, v in given.items() if v is not None]
+        if ignored and not quiet:
+            err.print(f"[yellow]note:[/] {', '.join(ignored)} only apply to --method rk4gl; ignored for {meth}",
+                      markup=True)
+        return default_settings(model, meth) if meth == "hb" else None
+    opts = model.solver_options
+    st = RK4GLSettings(
+        points_per_period=points_per_period if points_per_period is not None else opts.get("points_per_period", 512),
+        max_periods=max_periods if max_periods is not None else opts.get("max_periods", 400),
+        tolerance=tolerance if tolerance is not None else opts.get("tolerance", 1e-3),
+        history=history if history is not None else opts.get("history"))
+    check_settings("rk4gl", st)
+    return st
+
+
+def _check_out_dir(out_dir: Path) -> None:
+    """Fail before computing if the results could not be written."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create the output folder: {exc.strerror or exc}", file=str(out_dir),
+                         hint="choose another folder with --out") from None
+    if not out_dir.is_dir():
+        raise InputError("the output path is not a folder", file=str(out_dir), hint="give a folder with --out")
+    if not os.access(out_dir, os.W_OK | os.X_OK):
+        raise InputError("the output folder is not writable", file=str(out_dir),
+                         hint="choose another folder with --out")
+
+
+def _fmt_bytes(b: float) -> str:
+    for unit, f in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20)):
+        if b >= f:
+            return f"{b / f:.3g} {unit}"
+    return f"{b / 2**10:.3g} KiB"
+
+
+@app.command(epilog=EXIT_CODES_HELP)
 def run(
     model_file: Path = typer.Argument(..., help="model file (YAML), e.g. model_defs/IV-1.yaml"),
     amplitudes: str = typer.Option("0.1,0.5,1.0,2.0", help="peak-to-peak amplitudes [mm], comma list"),
     freqs: str = typer.Option("1:50:1", help="frequencies [Hz]: start:stop:step (stop included) or comma list"),
     method: Optional[str] = typer.Option(None, help="tf (linearised transfer function), rk4gl (time marching), "
                                                      "hb (harmonic balance); default: tf for linear models, else rk4gl"),
-    set_: List[str] = typer.Option([], "--set", help="NAME=VALUE parameter override (SI or 'value unit'), repeatable"),
+    set_: List[str] = typer.Option([], "--set", help="NAME=VALUE parameter override (SI number, or 'value unit' "
+                                                     "with a unit that fits the parameter), repeatable"),
     out_dir: Path = typer.Option(Path("out"), "--out", help="output folder"),
+    fmt: str = typer.Option("csv", "--format", help="stiffness table format: csv (stiffness.csv) or json "
+                                                    "(stiffness.json, the same rows as objects)"),
     data: Optional[Path] = typer.Option(None, help="measured data CSV to overlay on the plot"),
-    points_per_period: Optional[int] = typer.Option(None, "--points-per-period", help="RK4/GL steps per period N_h"),
-    tolerance: Optional[float] = typer.Option(None, help="steady-state tolerance (RMS change / peak-to-peak F_T)"),
-    max_periods: Optional[int] = typer.Option(None, "--max-periods", help="RK4/GL periods at most"),
+    points_per_period: Optional[int] = typer.Option(None, "--points-per-period",
+                                                    help="RK4/GL steps per period N_h (16 to 65536)"),
+    tolerance: Optional[float] = typer.Option(None, help="steady-state tolerance, 0 < tol < 1 "
+                                                         "(RMS change / peak-to-peak F_T)"),
+    max_periods: Optional[int] = typer.Option(None, "--max-periods", help="RK4/GL periods at most (2 to 100000)"),
     history: Optional[int] = typer.Option(None, help="GL history length N_j in steps (default: all)"),
+    jobs: int = typer.Option(1, "--jobs", "-j", help="worker processes; 0 = one per core"),
+    chunk_rows: Optional[int] = typer.Option(None, "--chunk-rows",
+                                             help="largest number of points solved in one batch (default: the "
+                                                  "points divided among the jobs, at most 1024)"),
+    max_memory: Optional[str] = typer.Option(None, "--max-memory",
+                                             help="memory the sweep may use, e.g. 8GiB (default: 70% of the "
+                                                  "available memory)"),
     no_plot: bool = typer.Option(False, "--no-plot", help="skip stiffness.png"),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help=QUIET_HELP),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help=VERBOSE_HELP),
 ):
     """Compute dynamic stiffness spectra of a model.
 
-    Writes OUT/stiffness.csv, OUT/run.json and OUT/stiffness.png.
+    Writes OUT/stiffness.csv (or stiffness.json with --format json), OUT/run.json
+    (bushframe version, model file hash, every setting, per-point diagnostics and
+    warnings) and OUT/stiffness.png. Every file is replaced atomically. Ctrl-C
+    stops cleanly: the points of the finished chunks are kept in
+    OUT/stiffness.partial.csv and OUT/run.partial.json, the previous complete
+    results are left untouched.
 
+    \b
     Examples:
-
       bushframe run model_defs/IV-1.yaml
-
+      bushframe run model_defs/IV-1.yaml --jobs 2 --data examples/data/measured_dynamic_stiffness.csv
       bushframe run model_defs/II.yaml --amplitudes 0.1 --freqs 1:50:0.5 --set eta_c=3e4
-
-      bushframe run model_defs/IV-1.yaml --method rk4gl --data examples/data/measured_dynamic_stiffness.csv
+      bushframe run model_defs/IV-1.yaml --set 'mu_c=8 N' --points-per-period 256 --format json
     """
-    from .data import load_measured
-    from .model import load_model, parse_assignment
-    from .output import write_results
-    from .solvers.rk4gl import RK4GLSettings
-    from .sweep import run as run_sweep
+    from .data import load_measured  # noqa: PLC0415
+    from .model import load_model, parse_assignment_text  # noqa: PLC0415
+    from .output import FORMATS, clear_partial, write_partial, write_results  # noqa: PLC0415
+    from .sweep import METHODS, SweepInterrupted, plan_chunks  # noqa: PLC0415
+    from .sweep import run as run_sweep  # noqa: PLC0415
 
-    try:
-        overrides = dict(parse_assignment(s) for s in set_)
+    res = None
+    with _guard(verbose):
+        if fmt not in FORMATS:
+            raise InputError(f"--format {fmt!r} is unknown", file="command line", hint="choose csv or json")
+        if method is not None and method not in METHODS:
+            raise InputError(f"--method {method!r} is unknown", file="command line",
+                             hint=f"choose one of {', '.join(METHODS)}")
+        if jobs < 0:
+            raise InputError(f"--jobs {jobs}: must be 0 (one per core) or more", file="command line")
+        n_jobs = jobs or (os.cpu_count() or 1)
+        overrides = dict(parse_assignment_text(s) for s in set_)
         model = load_model(model_file, overrides)
         amps = parse_amplitudes(amplitudes)
         fr = parse_freqs(freqs)
         measured = load_measured(data) if data else None
-        opts = model.solver_options
-        settings = RK4GLSettings(
-            points_per_period=points_per_period or opts.get("points_per_period", 512),
-            max_periods=max_periods or opts.get("max_periods", 400),
-            tolerance=tolerance or opts.get("tolerance", 1e-3),
-            history=history if history is not None else opts.get("history"))
         meth = method or model.default_method()
+        settings = _solver_settings(model, meth, points_per_period, max_periods, tolerance, history, quiet)
+        limit = parse_size(max_memory) if max_memory is not None else None
+        n_rows = len(amps) * len(fr)
+        from .sweep import _check_grid  # noqa: PLC0415
+        _check_grid(amps, fr)
+        plan = plan_chunks(model, n_rows, meth, settings, jobs=n_jobs, chunk_rows=chunk_rows, memory_limit=limit)
+        _check_out_dir(out_dir)
         if not quiet:
-            err.print(f"model {model.name} ({model_file}), method {meth}, {len(amps)} amplitudes x "
-                      f"{len(fr)} frequencies")
-        res = run_sweep(model, amps, fr, meth, settings)
-        paths = write_results(res, model, out_dir, data=measured, plot=not no_plot)
-    except (BushframeError, KeyError) as exc:
-        _fail(exc)
-    except KeyboardInterrupt:
-        err.print("interrupted")
-        raise typer.Exit(EXIT_INTERRUPT)
+            err.print(f"model {model.name} ({model_file}), method {meth}, {len(amps)} amplitude(s) x "
+                      f"{len(fr)} frequencies = {n_rows} points"
+                      + (f", {plan.jobs} jobs" if plan.jobs > 1 else ""))
+        if verbose:
+            if settings is not None:
+                err.print(f"settings: {settings}")
+            err.print(f"chunks: {len(plan.chunks)} ({plan.reason}); memory estimate "
+                      f"{_fmt_bytes(plan.peak_bytes)} of {_fmt_bytes(plan.limit_bytes)} allowed")
+        extra = {"command_settings": {"amplitudes_mm": (amps * 1e3).tolist(), "frequencies_hz": fr.tolist(),
+                                      "format": fmt, "jobs": plan.jobs, "chunk_rows": chunk_rows,
+                                      "max_memory_bytes": limit, "plot": not no_plot},
+                 "data": None if data is None else {"file": os.path.abspath(data), "n_points": len(measured)}}
+        clear_partial(out_dir)
+        partial_written = []
+
+        def on_chunk(partial):
+            write_partial(partial, model, out_dir, fmt=fmt, extra=extra)
+            partial_written.append(int(len(partial.done_rows)))
+            if verbose:
+                err.print(f"  {len(partial.done_rows)}/{n_rows} points done; partial results updated")
+
+        try:
+            with _sigterm_as_interrupt(), _Progress(not quiet, n_rows, f"{model.name} {meth}") as bar:
+                res = run_sweep(model, amps, fr, meth, settings, progress=bar, jobs=n_jobs, chunk_rows=chunk_rows,
+                                memory_limit=limit, on_chunk=on_chunk)
+        except SweepInterrupted as exc:
+            p = exc.partial
+            k = len(p.done_rows)
+            if k and partial_written and partial_written[-1] == k:
+                err.print(f"interrupted: {k} of {n_rows} points had finished; kept in "
+                          f"{out_dir / f'stiffness.partial.{fmt}'} and {out_dir / 'run.partial.json'}; "
+                          f"complete results in {out_dir} (if any) are unchanged")
+            else:
+                err.print(f"interrupted before any chunk of points had finished; nothing written, "
+                          f"complete results in {out_dir} (if any) are unchanged")
+            raise typer.Exit(EXIT_INTERRUPT)
+        paths = write_results(res, model, out_dir, data=measured, plot=not no_plot, extra=extra, fmt=fmt)
     n_bad = int(np.sum(~res.converged))
     if not quiet:
         err.print(f"{len(res.K) - n_bad}/{len(res.K)} points converged in {res.elapsed_s:.2f} s; wrote "
                   + ", ".join(str(p) for p in paths.values()))
+    _report_warnings(res, quiet, verbose)
     if n_bad:
-        reasons = sorted({str(r) for r in res.diagnostics.get("reason", []) if r})
-        err.print(f"[yellow]warning:[/] {n_bad} point(s) did not converge: {escape('; '.join(reasons))}",
+        err.print(f"[yellow]warning:[/] {n_bad} point(s) did not converge: {escape('; '.join(res.reasons()))}",
                   markup=True)
         raise typer.Exit(EXIT_NOT_CONVERGED)
 
 
-@app.command()
-def elements():
-    """List the installed element types, their parameters and where they come from."""
-    from rich.table import Table
+def _report_warnings(res, quiet: bool, verbose: bool) -> None:
+    """Summary of the per-point physical warnings on stderr (the details are in run.json)."""
+    if quiet:
+        return
+    for kind, n, example in res.warning_summary():
+        err.print(f"[yellow]warning:[/] {n} point(s) {escape(kind)}; e.g. {escape(example.split(':', 1)[1].strip())} "
+                  "(details per point in run.json)", markup=True)
+    if verbose:
+        w = res.diagnostics.get("warnings")
+        for i in res.done_rows:
+            for msg in (w[i] if w is not None else None) or ():
+                err.print(f"  {res.amplitude_pp_m[i] * 1e3:g} mm, {res.frequency_hz[i]:g} Hz: {escape(msg)}")
 
-    from .registry import registry
 
-    table = Table(title="bushframe elements")
-    for col in ("type", "role", "parameters [SI unit]", "from"):
-        table.add_column(col)
+@app.command(epilog=EXIT_CODES_HELP)
+def elements(
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="print only the element type names"),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="also print each element's summary and law"),
+):
+    """List the installed element types, their parameters and where they come from.
+
+    Exits with 4 when a plugin fails to load (it is listed with its error;
+    the other elements are unaffected).
+
+    \b
+    Examples:
+      bushframe elements
+      bushframe elements --quiet
+    """
+    from rich.table import Table  # noqa: PLC0415
+
+    from .registry import registry  # noqa: PLC0415
+
     status = 0
-    for name, cls in registry.load_all().items():
-        info = registry.info(name)
-        if isinstance(cls, PluginError):
-            table.add_row(name, "-", f"failed: {cls}", info.distribution)
-            status = EXIT_PLUGIN
-            continue
-        params = ", ".join(f"{p.name} [{p.unit}]" for p in cls.parameters)
-        table.add_row(name, cls.role, params, f"{info.distribution} ({info.target})")
-    out.print(table)
+    with _guard(verbose):
+        loaded = registry.load_all()
+        if quiet:
+            for name, cls in loaded.items():
+                out.print(name)
+                if isinstance(cls, PluginError):
+                    status = EXIT_PLUGIN
+            raise typer.Exit(status)
+        table = Table(title="bushframe elements")
+        for col in ("type", "role", "parameters [SI unit]", "from") + (("summary",) if verbose else ()):
+            table.add_column(col)
+        for name, cls in loaded.items():
+            info = registry.info(name)
+            if isinstance(cls, PluginError):
+                table.add_row(name, "-", f"failed: {cls}", info.distribution, *(("",) if verbose else ()))
+                status = EXIT_PLUGIN
+                continue
+            params = ", ".join(f"{p.name} [{p.unit}]" for p in cls.parameters)
+            row = [name, cls.role, params, f"{info.distribution} ({info.target})"]
+            if verbose:
+                row.append(f"{cls.summary} {cls.law}".strip())
+            table.add_row(*row)
+        out.print(table)
     raise typer.Exit(status)
 
 
-@app.command()
-def validate(model_file: Path = typer.Argument(..., help="model file (YAML)")):
-    """Check a model file: schema, units, parameter ranges, network assembly."""
-    from .model import load_model
+@app.command(epilog=EXIT_CODES_HELP)
+def validate(
+    model_file: Path = typer.Argument(..., help="model file (YAML)"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing; only the exit code tells"),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="also list the parameters and elements"),
+):
+    """Check a model file: schema, units, parameter ranges, network assembly.
 
-    try:
+    Exits with 0 when the model is valid, 2 with one located message
+    (file:line:column, the offending value and what is allowed) when not,
+    4 when it uses an element plugin that fails to load.
+
+    \b
+    Examples:
+      bushframe validate model_defs/IV-1.yaml
+      bushframe validate my_bushing.yaml --verbose
+    """
+    from .model import load_model  # noqa: PLC0415
+
+    with _guard(verbose):
         m = load_model(model_file)
         asm = m.assembly()
         prep = asm.prepare(m.parameters.evaluate(np.array([1e-3])), 1)
         asm.rest_unknowns(prep)
-    except (BushframeError, KeyError) as exc:
-        _fail(exc)
+        K = asm.stiffness(asm.prepare(m.parameters.evaluate(np.full(2, 1e-3)), 2), 2j * np.pi * np.array([1.0, 50.0]))
+        if not np.all(np.isfinite(K)):
+            raise InputError("the linearised network is singular: its transfer function is not finite",
+                             file=str(model_file), hint="check the node names and that every chamber has a wall, "
+                                                        "compliance or track")
+    if quiet:
+        return
     out.print(f"{model_file}: model {m.name} is valid; states {', '.join(asm.state_names) or '(none)'}; "
               f"{'linear' if m.is_linear() else 'nonlinear'}, default method {m.default_method()}")
+    if verbose:
+        for name, p in m.parameters.items():
+            val = (", ".join(f"{a * 1e3:g} mm: {v:g}" for a, v in zip(p.table_amplitudes, p.table_values))
+                   if p.is_table else f"{p.value:g}")
+            out.print(f"  parameter {name} = {val} [SI]" + (" (vary)" if p.vary else ""))
+        for el in m.network.elements:
+            ports = ", ".join(f"{g}: {a}-{b}" for g, (a, b) in el.ports.items())
+            out.print(f"  element {el.name} ({el.type_name}) {ports}")
+
+
+@app.command(epilog=EXIT_CODES_HELP)
+def plot(
+    stiffness: Path = typer.Argument(..., help="stiffness.csv or stiffness.json written by 'bushframe run' "
+                                               "(or any data file in a format 'run --data' reads)"),
+    data: Optional[Path] = typer.Option(None, help="measured data CSV to overlay (crosses)"),
+    out_png: Optional[Path] = typer.Option(None, "--out", help="PNG file to write (default: next to STIFFNESS, "
+                                                               "same name with .png)"),
+    model: Optional[str] = typer.Option(None, help="model to plot when the file holds several"),
+    title: Optional[str] = typer.Option(None, help="plot title"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help=QUIET_HELP),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help=VERBOSE_HELP),
+):
+    """Plot |K| and the loss angle against frequency, one curve per amplitude.
+
+    Points that did not converge are left out. The PNG is written atomically.
+
+    \b
+    Examples:
+      bushframe plot out/stiffness.csv
+      bushframe plot out/stiffness.csv --data examples/data/measured_dynamic_stiffness.csv --out fig.png
+    """
+    from .output import atomic_write  # noqa: PLC0415
+    from .plotting import load_curves, stiffness_figure_png  # noqa: PLC0415
+
+    with _guard(verbose):
+        curves = load_curves(stiffness, model=model)
+        measured = None
+        if data is not None:
+            from .data import load_measured  # noqa: PLC0415
+            measured = load_measured(data)
+        target = out_png or stiffness.with_suffix(".png")
+        if target.suffix.lower() != ".png":
+            raise InputError(f"--out {str(target)!r}: the plot is a PNG file", file="command line",
+                             hint="give a name ending in .png")
+        atomic_write(target, stiffness_figure_png(curves, data=measured, title=title))
+    if not quiet:
+        err.print(f"plotted {len(curves.K)} points of model {curves.model} ({len(np.unique(curves.amplitude_pp_m))} "
+                  f"amplitude(s)) to {target}")
 
 
 def _register_extensions() -> None:
-    """Commands that live in their own modules (fit, study, plot) add themselves here."""
-    import importlib
+    """Commands that live in their own modules (fit, study) add themselves here."""
+    import importlib  # noqa: PLC0415
 
     for mod in ("bushframe.cli_fit",):
         try:

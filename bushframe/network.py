@@ -171,3 +171,21 @@ class Network:
             raise self.error(path, f"floating node(s) {', '.join(map(repr, floating))}: not connected to "
                              f"'ground' or to the excitation node {self.excitation!r}",
                              "connect them through an element, or check the node names for typos")
+        # dead ends: a node with a single element port carries no force or flow through that element
+        uses: dict[str, list[tuple[ElementInstance, str]]] = {}
+        for el in self.elements:
+            for group, (a, b) in el.ports.items():
+                for n in (a, b):
+                    if n != GROUND:
+                        uses.setdefault(n, []).append((el, group))
+        for n, users in uses.items():
+            if len(users) == 1 and n != self.excitation:
+                el, group = users[0]
+                others = [m for m in uses if m != n]
+                from .yamlio import did_you_mean  # noqa: PLC0415
+                sugg = did_you_mean(n, others)
+                raise self.error(el.path + (group,),
+                                 f"node {n!r} is joined only to element {el.name!r}: nothing else is attached "
+                                 f"to it, so the element carries no {'force' if doms.get(n) == 'mechanical' else 'flow'}",
+                                 (f"did you mean {sugg!r}? " if sugg else "")
+                                 + "connect the node to a second element, or name 'ground' if it is the datum")

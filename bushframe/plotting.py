@@ -1,7 +1,12 @@
 """Plots of dynamic stiffness spectra (matplotlib, Agg backend)."""
 from __future__ import annotations
 
+import csv
 import io
+import json
+import math
+import os
+from dataclasses import dataclass
 
 import matplotlib
 
@@ -9,7 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["stiffness_figure", "stiffness_figure_png"]
+__all__ = ["stiffness_figure", "stiffness_figure_png", "Curves", "load_curves"]
 
 
 def stiffness_figure(res, data=None, title: str | None = None):
@@ -17,7 +22,8 @@ def stiffness_figure(res, data=None, title: str | None = None):
 
     Parameters
     ----------
-    res : SweepResult
+    res : SweepResult or Curves
+        Anything with ``model``, ``method``, ``amplitude_pp_m``, ``frequency_hz``, ``K`` and ``at_amplitude``.
     data : MeasuredData, optional
         Measured points to overlay (crosses, same colour per amplitude).
     """
@@ -27,11 +33,14 @@ def stiffness_figure(res, data=None, title: str | None = None):
     for j, a in enumerate(amps):
         c = colors[j % len(colors)]
         sel = res.at_amplitude(a)
+        if getattr(res, "done", None) is not None:
+            sel = sel & res.done
         f = res.frequency_hz[sel]
         order = np.argsort(f)
         K = res.K[sel][order]
-        ax1.plot(f[order], np.abs(K) / 1e3, "-", color=c, label=f"{res.model}, {a * 1e3:g} mm")
-        ax2.plot(f[order], np.degrees(np.angle(K)), "-", color=c)
+        marker = "-" if len(f) > 1 else "o"
+        ax1.plot(f[order], np.abs(K) / 1e3, marker, color=c, label=f"{res.model}, {a * 1e3:g} mm")
+        ax2.plot(f[order], np.degrees(np.angle(K)), marker, color=c)
         if data is not None:
             sel_d = np.isclose(data.amplitude_pp_m, a, rtol=1e-9)
             if np.any(sel_d):
@@ -44,7 +53,7 @@ def stiffness_figure(res, data=None, title: str | None = None):
     ax1.grid(True, alpha=0.3)
     ax2.grid(True, alpha=0.3)
     ax1.legend(fontsize=8, ncol=2)
-    ax1.set_title(title or f"Dynamic stiffness of model {res.model} ({res.method})")
+    ax1.set_title(title or f"Dynamic stiffness of model {res.model}" + (f" ({res.method})" if res.method else ""))
     fig.tight_layout()
     return fig
 
@@ -56,3 +65,93 @@ def stiffness_figure_png(res, data=None, title: str | None = None) -> bytes:
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
     return buf.getvalue()
+
+
+@dataclass
+class Curves:
+    """Stiffness curves read back from a file (see :func:`load_curves`)."""
+
+    model: str
+    method: str
+    amplitude_pp_m: np.ndarray
+    frequency_hz: np.ndarray
+    K: np.ndarray
+
+    def at_amplitude(self, a_m: float) -> np.ndarray:
+        return np.isclose(self.amplitude_pp_m, a_m, rtol=1e-9, atol=0)
+
+
+def _method_from_record(path: str) -> str:
+    rec = os.path.join(os.path.dirname(os.path.abspath(path)), "run.json")
+    try:
+        with open(rec, encoding="utf-8") as fh:
+            return str(json.load(fh).get("solver", {}).get("method", ""))
+    except (OSError, ValueError, AttributeError):
+        return ""
+
+
+def load_curves(path, model: str | None = None) -> Curves:
+    """Read a stiffness table written by ``bushframe run`` (CSV or JSON) for plotting.
+
+    CSV files go through :func:`bushframe.data.load_measured` (so any data
+    file it reads works too); rows with ``converged = false`` are left out.
+
+    Raises
+    ------
+    InputError
+        Missing or malformed file, located by line (CSV) or item (JSON).
+    """
+    from .data import load_measured  # noqa: PLC0415
+    from .errors import InputError  # noqa: PLC0415
+    from .yamlio import read_text  # noqa: PLC0415
+
+    name = os.fspath(path)
+    if name.lower().endswith(".json"):
+        text = read_text(name, limit=None)
+        try:
+            items = json.loads(text)
+        except ValueError as exc:
+            raise InputError(f"not valid JSON: {exc.msg}", file=name, line=getattr(exc, "lineno", None),
+                             column=getattr(exc, "colno", None)) from None
+        if not isinstance(items, list):
+            raise InputError("expected a JSON list of row objects (stiffness.json of 'bushframe run')", file=name)
+        rows = []
+        models = set()
+        for i, it in enumerate(items, 1):
+            if not isinstance(it, dict):
+                raise InputError(f"item {i} is not an object", file=name)
+            if model is not None and it.get("model") != model:
+                continue
+            models.add(str(it.get("model", "")))
+            if it.get("converged") is not True:
+                continue
+            try:
+                a = float(it["amplitude_pp_mm"]) * 1e-3
+                f = float(it["frequency_hz"])
+                k = complex(float(it["k_real_n_per_m"]), float(it["k_imag_n_per_m"]))
+            except (KeyError, TypeError, ValueError):
+                raise InputError(f"item {i}: needs numbers amplitude_pp_mm, frequency_hz, k_real_n_per_m and "
+                                 f"k_imag_n_per_m", file=name) from None
+            if not (a > 0 and f > 0 and math.isfinite(a) and math.isfinite(f)
+                    and math.isfinite(k.real) and math.isfinite(k.imag)):
+                raise InputError(f"item {i}: amplitude and frequency must be positive, K finite", file=name)
+            rows.append((a, f, k))
+        if len(models) > 1:
+            raise InputError(f"the file holds several models ({', '.join(sorted(models))})", file=name,
+                             hint="choose one with --model")
+        if not rows:
+            raise InputError("no converged rows to plot" + (f" of model {model!r}" if model else ""), file=name)
+        a, f, k = (np.array(v) for v in zip(*rows))
+        return Curves(next(iter(models)) or "?", _method_from_record(name), a, f, k)
+    d = load_measured(name, model=model)
+    label = model
+    if label is None:
+        try:
+            with open(name, encoding="utf-8-sig", newline="") as fh:
+                rd = csv.DictReader(line for line in fh if not line.lstrip().startswith("#"))
+                first = next(rd, None)
+                label = (first or {}).get("model") or os.path.splitext(os.path.basename(name))[0]
+        except OSError:
+            label = os.path.basename(name)
+    return Curves(str(label), _method_from_record(name), np.asarray(d.amplitude_pp_m), np.asarray(d.frequency_hz),
+                  np.asarray(d.K))

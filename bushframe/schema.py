@@ -255,7 +255,9 @@ def network_from_data(data: dict, loc: Locator) -> Network:
         try:
             cls = registry.get(etype)
         except PluginError as exc:
-            raise loc.error(path + ("type",), str(exc), "reinstall or fix the plugin; other elements are unaffected")
+            # stays a PluginError (CLI exit code 4), located in the model file
+            located = loc.error(path + ("type",), str(exc), "reinstall or fix the plugin; other elements are unaffected")
+            raise PluginError(str(located)) from None
         groups = cls.port_groups
         pnames = [p.name for p in cls.parameters]
         allowed = list(_ELEMENT_KEYS) + list(groups) + pnames

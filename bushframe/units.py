@@ -36,7 +36,7 @@ from functools import lru_cache
 
 from .errors import InputError
 
-__all__ = ["Unit", "parse_unit", "parse_quantity", "to_si", "from_si", "same_dimension"]
+__all__ = ["Unit", "parse_unit", "parse_quantity", "split_quantity", "to_si", "from_si", "same_dimension"]
 
 _ZERO = Fraction(0)
 
@@ -403,6 +403,21 @@ def parse_quantity(value: object, *, expected: str | None = None, file: str | No
     if not math.isfinite(result):
         raise InputError(f"{value!r} overflows when converted to SI", **where)
     return result
+
+
+def split_quantity(value: str) -> tuple[float, str]:
+    """Split a quantity string ``"1.2 kN/mm"`` into its number and unit text (``""`` if none).
+
+    Raises
+    ------
+    InputError
+        When the text does not start with a number.
+    """
+    match = _QUANTITY.fullmatch(str(value))
+    if match is None:
+        raise InputError(f"malformed quantity {value!r}: expected a number followed by a unit",
+                         hint="e.g. '1000 N/mm', '0.3 mm', '121.3 kPa'")
+    return float(match["num"]), match["unit"].strip()
 
 
 def to_si(value: float, unit: str) -> float:

@@ -1,0 +1,191 @@
+"""The ``bushframe fit`` and ``bushframe study`` commands (added to the CLI by :func:`register`).
+
+Exit codes as in :mod:`bushframe.cli`: 0 success; 2 bad input (model file,
+data file, flags); 3 the fit finished but did not converge (LM stopped on
+``--max-nfev``, or model points did not converge at the solution; the
+outputs are written and say so); 130 interrupted.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+__all__ = ["register", "fit_command", "study_command", "parse_vary"]
+
+
+def parse_vary(text: str | None) -> list[str] | None:
+    """``"k_r,eta_r, A_x@0.1mm"`` -> ``["k_r", "eta_r", "A_x@0.1mm"]`` (None when not given)."""
+    from .errors import InputError  # noqa: PLC0415
+
+    if text is None:
+        return None
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    if not names:
+        raise InputError(f"--vary {text!r}: no parameter names", file="command line",
+                         hint="give a comma list, e.g. --vary k_r,eta_c,alpha_c")
+    return names
+
+
+def _settings(model, method, points_per_period, tolerance, max_periods):
+    from .errors import InputError  # noqa: PLC0415
+    from .fit import default_settings  # noqa: PLC0415
+
+    st = default_settings(model, method)
+    given = [n for n, v in (("--points-per-period", points_per_period), ("--tolerance", tolerance),
+                            ("--max-periods", max_periods)) if v is not None]
+    if method != "rk4gl":
+        if given:
+            raise InputError(f"{', '.join(given)} set RK4/GL time marching, but the method is {method}",
+                             file="command line", hint="add --method rk4gl or drop the option")
+        return st
+    if points_per_period is not None:
+        if points_per_period < 16:
+            raise InputError(f"--points-per-period {points_per_period}: at least 16", file="command line")
+        st.points_per_period = points_per_period
+    if tolerance is not None:
+        if not 0 < tolerance < 1:
+            raise InputError(f"--tolerance {tolerance}: must be in (0, 1)", file="command line")
+        st.tolerance = tolerance
+    if max_periods is not None:
+        if max_periods < 2:
+            raise InputError(f"--max-periods {max_periods}: at least 2", file="command line")
+        st.max_periods = max_periods
+    return st
+
+
+def fit_command(
+    model_file: Path = typer.Argument(..., help="model file (YAML), e.g. model_defs/II.yaml"),
+    data: Path = typer.Option(..., "--data", help="measured dynamic stiffness CSV"),
+    vary: Optional[str] = typer.Option(None, help="free parameters, comma list (overrides 'vary: true' of the "
+                                                  "model file); a table name frees all its entries, "
+                                                  "A_x@0.1mm one entry"),
+    per_amplitude: bool = typer.Option(False, "--per-amplitude", help="fit one parameter set per amplitude "
+                                                                      "(quasi-linear models I, II)"),
+    method: Optional[str] = typer.Option(None, help="tf, rk4gl or hb; default tf for linear models, hb for "
+                                                    "nonlinear ones when available, else rk4gl"),
+    out_dir: Path = typer.Option(Path("fit-out"), "--out", help="output folder"),
+    max_nfev: Optional[int] = typer.Option(None, "--max-nfev", help="most residual evaluations per fit"),
+    amplitudes: Optional[str] = typer.Option(None, help="fit only these peak-to-peak amplitudes [mm], comma list"),
+    k0: Optional[str] = typer.Option(None, "--k0", help="static stiffness K0 for the error norm "
+                                                       "(default: the data set's, else k_r), e.g. '1200 N/mm'"),
+    set_: List[str] = typer.Option([], "--set", help="NAME=VALUE start-value override, repeatable"),
+    points_per_period: Optional[int] = typer.Option(None, "--points-per-period",
+                                                    help="RK4/GL steps per period N_h (fit default 64)"),
+    tolerance: Optional[float] = typer.Option(None, help="RK4/GL steady-state tolerance (fit default 1e-5)"),
+    max_periods: Optional[int] = typer.Option(None, "--max-periods", help="RK4/GL periods at most"),
+    no_plot: bool = typer.Option(False, "--no-plot", help="skip fit.png"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
+):
+    """Fit model parameters to measured dynamic stiffness (Levenberg-Marquardt, eq. 13 residual).
+
+    Writes OUT/fit.json (values, standard errors, correlations, RMS error per
+    amplitude, identifiability), OUT/fitted.yaml (a model file 'bushframe run'
+    accepts; with --per-amplitude OUT/fitted-0.1mm.yaml etc.) and OUT/fit.png.
+
+    Examples:
+
+      bushframe fit model_defs/II.yaml --data examples/data/measured_dynamic_stiffness.csv --per-amplitude
+
+      bushframe fit model_defs/IV-1.yaml --data examples/data/measured_dynamic_stiffness.csv --vary k_r,eta_c,mu_c
+    """
+    from .cli import EXIT_INTERRUPT, EXIT_NOT_CONVERGED, _fail, err, parse_amplitudes  # noqa: PLC0415
+    from .data import load_measured  # noqa: PLC0415
+    from .errors import BushframeError, InputError  # noqa: PLC0415
+    from .fit import PerAmplitudeFit, default_method, fit, hb_available, write_fit  # noqa: PLC0415
+    from .model import load_model, parse_assignment  # noqa: PLC0415
+    from .parameters import amplitude_key  # noqa: PLC0415
+    from .units import parse_quantity  # noqa: PLC0415
+
+    def progress(ev):
+        if not quiet and ev.get("event") == "residual":
+            err.print(f"  evaluation {ev['nfev']}: cost {ev['cost']:.6g}")
+
+    try:
+        overrides = dict(parse_assignment(s) for s in set_)
+        model = load_model(model_file, overrides)
+        names = parse_vary(vary)
+        measured = load_measured(data)
+        amps = parse_amplitudes(amplitudes) if amplitudes else None
+        K0 = parse_quantity(k0, expected="N/m", file="command line") if k0 else None
+        if max_nfev is not None and max_nfev < 1:
+            raise InputError(f"--max-nfev {max_nfev}: must be at least 1", file="command line")
+        meth = method or default_method(model)
+        if meth not in ("tf", "rk4gl", "hb"):
+            raise InputError(f"unknown method {meth!r}", file="command line", hint="choose one of tf, rk4gl, hb")
+        if meth == "hb" and not hb_available():
+            raise InputError("method 'hb' is not available: bushframe.solvers.hb cannot be imported",
+                             file="command line", hint="use --method rk4gl")
+        settings = _settings(model, meth, points_per_period, tolerance, max_periods)
+        if not quiet:
+            err.print(f"fitting model {model.name} ({model_file}) to {data} ({len(measured)} points), method {meth}"
+                      + (", per amplitude" if per_amplitude else ""))
+        res = fit(model, measured, vary=names, per_amplitude=per_amplitude, method=meth, settings=settings,
+                  max_nfev=max_nfev, K0=K0, amplitudes=amps, progress=progress)
+        paths = write_fit(res, out_dir, plot=not no_plot)
+    except (BushframeError, KeyError) as exc:
+        _fail(exc)
+    except KeyboardInterrupt:
+        err.print("interrupted")
+        raise typer.Exit(EXIT_INTERRUPT)
+    parts = res.results.items() if isinstance(res, PerAmplitudeFit) else [(None, res)]
+    if not quiet:
+        for a, r in parts:
+            head = f"[{amplitude_key(a)}] " if a is not None else ""
+            err.print(f"{head}{r.message} after {r.iterations} iterations, {r.nfev} evaluations "
+                      f"({r.n_model_evals} parameter sets), {r.elapsed_s:.2f} s")
+            eps = ", ".join(f"{amplitude_key(k)} {100 * v:.2f} %" if v is not None else f"{amplitude_key(k)} -"
+                            for k, v in r.rms.items())
+            err.print(f"{head}RMS error (eq. 13): {eps}")
+            for k, p in r.parameters.items():
+                se = f" +- {p.stderr:.3g}" if p.stderr is not None else " (not identifiable)"
+                flag = f" [on {p.at_bound} bound]" if p.at_bound else ""
+                err.print(f"{head}  {k} = {p.value:.6g}{se}{flag}")
+            for c in r.non_identifiable:
+                err.print(f"{head}  note: {c['text']}")
+        err.print("wrote " + ", ".join(str(p) for p in paths.values()))
+    bad = [r for _, r in parts if not r.success]
+    if bad:
+        err.print("warning: " + "; ".join(r.message for r in bad))
+        raise typer.Exit(EXIT_NOT_CONVERGED)
+
+
+def study_command(
+    data: Path = typer.Option(..., "--data", help="measured dynamic stiffness CSV"),
+    out_dir: Path = typer.Option(Path("study-out"), "--out", help="output folder (report.md and figures)"),
+    quick: bool = typer.Option(False, "--quick", help="fewer frequencies, iterations and time steps (smoke run)"),
+    method: Optional[str] = typer.Option(None, help="evaluation of the nonlinear models: hb or rk4gl "
+                                                    "(default hb when available)"),
+    models: Optional[Path] = typer.Option(None, "--models", help="folder with I.yaml ... IV-2.yaml "
+                                                                 "(default: the shipped model_defs)"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
+):
+    """Reproduce the paper's model comparison on a data set: Tables 2-4 and Figs. 3-16 in OUT/report.md.
+
+    Example:
+
+      bushframe study --data examples/data/measured_dynamic_stiffness.csv --out study
+    """
+    from .cli import EXIT_INTERRUPT, _fail, err  # noqa: PLC0415
+    from .errors import BushframeError  # noqa: PLC0415
+    from .study import run_study  # noqa: PLC0415
+
+    def log(msg: str) -> None:
+        if not quiet:
+            err.print(msg)
+
+    try:
+        res = run_study(data, out_dir, quick=quick, method=method, models_dir=models, log=log)
+    except (BushframeError, KeyError) as exc:
+        _fail(exc)
+    except KeyboardInterrupt:
+        err.print("interrupted")
+        raise typer.Exit(EXIT_INTERRUPT)
+    log(f"study finished in {res.elapsed_s:.1f} s; wrote {res.report}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``fit`` and ``study`` commands to the bushframe CLI ``app``."""
+    app.command("fit")(fit_command)
+    app.command("study")(study_command)

@@ -1,0 +1,1232 @@
+"""Harmonic balance (HB) for the periodic steady state of any assembled network.
+
+Formulation
+-----------
+The unknowns of a row are the real Fourier coefficients of every **state**
+``z_l(t)`` of the :class:`~bushframe.assembler.Assembly`, harmonics
+``0..H``, stored as ``[a_0, a_1..a_H, b_1..b_H]`` with
+``z(t) = a_0 + sum_k a_k cos(k w t) + b_k sin(k w t)``, together with the
+**algebraic unknowns** ``y`` at ``M`` collocation instants ``t_j = j T / M``
+of one period (``M >= 2H + 2``). The equations are
+
+* the algebraic equations ``r(z_j, y_j, x_j, xdot_j, d_j) = 0`` of
+  :meth:`Assembly.evaluate <bushframe.assembler.Assembly.evaluate>` at every
+  instant (``y`` is not band-limited: it carries what the nonlinear laws make
+  of the band-limited states),
+* the state equations projected on harmonics ``0..H`` by alternating
+  frequency-time evaluation (AFT): ``D P[g(z)] - P[h(z, y, d)] = 0`` with
+  ``D`` the spectral time derivative (``i k w``) and ``P`` the DFT of the
+  ``M`` instants. ``g = z`` and ``h = dz/dt`` for mechanical displacements,
+  inertance flows and internal element states; a compliance state uses the
+  conservative form ``g = W(dp) = int_rest^dp C``, the volume taken up since
+  rest, with ``h = q``, so that the discretisation conserves volume exactly,
+* fractional inputs exact per harmonic: ``D^alpha`` of harmonic ``k`` is
+  ``(i k w)^alpha`` applied to the deviation from rest (zero mean term);
+  excitation ``x(t) = (x_a/2) sin(w t)`` enters exactly,
+* one **invariant** per closed incompressible hydraulic region (hydraulic
+  nodes joined by resistances and inertances that do not reach ground): the
+  region's volume balance ``sum A (u_a - u_b) + sum W``, which time marching
+  from rest keeps at its rest value 0 and which the mean state equations
+  leave undetermined, replaces one mean state equation of the region.
+
+Newton's method acts on ``(Z, y_j)`` with the exact Jacobian: the element
+partials at the instants (``dF/du``, ``dF/dd`` of mechanical elements, the
+Jacobian ``dr/dy`` of :meth:`Assembly.evaluate`, inertance and compliance
+laws; finite differences for elements that give only a time law) are
+eliminated instant by instant (``dy_j = -r_y^-1 (r + r_z dz_j + r_d dd_j)``,
+batched ``m x m`` solves), and the state Jacobian
+``D P diag(g') E - P diag(h_z) E - P diag(h_d) E Lambda`` is assembled from
+the DFT of the partials (Toeplitz-plus-Hankel blocks in the harmonic index)
+and solved batched and dense over all rows. A backtracking line search on a
+scaled residual keeps the iteration robust.
+
+Resolution
+----------
+Two resolutions are adapted per row until ``K`` settles to ``k_tol``
+(relative change between consecutive refinements): the harmonic count ``H``
+and the number of instants ``M``. A sharp nonlinearity such as the friction
+``mu tanh(sigma v)`` with ``sigma = 1000 s/m`` leaves the states smooth
+(``H = 8..16`` resolves them to about 1e-7) but makes the DFT quadrature of
+the element laws converge only like ``1/M`` until the instants resolve the
+``tanh`` width; refining ``M`` at fixed ``H`` costs ``O(M)`` instead of the
+``O(H^3)`` of more harmonics. The sequence is ``(H0, M0)``, then
+``(2 H0, 2 M0)``; if ``K`` moved more than ``k_tol``, ``M`` is doubled until
+it settles and then ``H`` until it settles.
+
+All rows start from the linearised network's response
+(:meth:`Assembly.transfer_matrix <bushframe.assembler.Assembly.transfer_matrix>`)
+and are solved together; rows that fail fall back to continuation in
+frequency from converged rows of the same amplitude and parameters, with
+sub-steps when needed.
+
+``K = F1 / X1`` is the ratio of the first-harmonic DFT coefficients of
+``F_T`` (at the ``M`` instants) and of ``x``; for a linear network it equals
+``K(i w)`` of :meth:`Assembly.stiffness <bushframe.assembler.Assembly.stiffness>`.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ..assembler import Assembly, Prepared
+
+__all__ = ["HBSettings", "HBResult", "solve_hb"]
+
+_GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(6)
+_DEBUG = None
+
+
+@dataclass
+class HBSettings:
+    """Settings of the harmonic-balance solver.
+
+    Parameters
+    ----------
+    harmonics : int
+        Harmonics ``H`` of the first attempt.
+    max_harmonics : int
+        Largest ``H``.
+    k_tol : float
+        Relative change of ``K`` between consecutive refinements (of ``H`` or
+        of ``M``) below which a row is resolved [-].
+    newton_tol : float
+        Newton stops when the estimated error of the unknowns, relative to
+        each variable's oscillation amplitude, is below this [-].
+    max_iterations : int
+        Newton iterations per refinement level.
+    samples_per_harmonic : int
+        Instants of the first level, ``M0 = samples_per_harmonic * H``
+        (at least ``2H + 2``); 4 controls aliasing.
+    max_samples : int
+        Largest number of instants ``M`` per period.
+    continuation : bool
+        Retry rows that fail from the linear start by continuation in
+        frequency from converged rows of the same amplitude and parameters.
+    traces : bool
+        Return the periodic time traces of every converged row.
+    trace_points : int, optional
+        Instants per period of the traces (default: the largest ``M`` used).
+
+    Notes
+    -----
+    A row whose ``K`` has not settled when a refinement would exceed
+    ``max_harmonics`` or ``max_samples`` is reported as not converged
+    (``K`` NaN, reason set; the last value is in ``diagnostics["K_last"]``).
+    """
+
+    harmonics: int = 8
+    max_harmonics: int = 128
+    k_tol: float = 1e-5
+    newton_tol: float = 1e-9
+    max_iterations: int = 40
+    samples_per_harmonic: int = 4
+    max_samples: int = 4096
+    continuation: bool = True
+    traces: bool = False
+    trace_points: int | None = None
+
+
+@dataclass
+class HBResult:
+    """Per-row outcome of a harmonic-balance solve (rows in batch order).
+
+    Attributes
+    ----------
+    K : complex ndarray (B,)
+        Dynamic stiffness ``F1/X1`` [N/m]; NaN where not converged.
+    converged : bool ndarray (B,)
+    diagnostics : dict of str to ndarray
+        ``harmonics`` (int, ``H`` of the reported solution), ``samples``
+        (int, ``M``), ``residual`` (scaled residual RMS after the last Newton
+        step [-]), ``reason`` (object array of str, ``''`` when fine),
+        ``harmonic_ratio_2_5`` ((B, 4) ``|F_k|/|F_1|`` of ``F_T``,
+        k = 2..5 [-]), ``k_change`` (relative change of ``K`` at the last
+        refinement [-]), ``iterations`` (Newton iterations over all levels),
+        ``min_pressure_pa`` (lowest node pressure over the period [Pa]; NaN
+        without hydraulic nodes), ``K_last`` (last computed ``K`` [N/m],
+        also for rows that did not settle).
+    settings : dict
+        The settings used and ``elapsed_s`` [s].
+    traces : dict, optional
+        With ``settings.traces``: ``t`` [s], ``x`` [m], ``F_T`` [N],
+        ``force[<element>]`` [N], ``p[<node>]`` [Pa] and every state name,
+        each (B, N) over one period (NaN rows where not converged);
+        ``excitation_contribution`` maps the elements at the excitation node
+        to the sign of their force in ``F_T``.
+    """
+
+    K: np.ndarray
+    converged: np.ndarray
+    diagnostics: dict = field(default_factory=dict)
+    settings: dict = field(default_factory=dict)
+    traces: dict | None = None
+
+
+# ---------------------------------------------------------------------------
+# real Fourier basis [a_0, a_1..a_H, b_1..b_H]
+# ---------------------------------------------------------------------------
+
+def _synth(C: np.ndarray, M: int) -> np.ndarray:
+    """Samples (..., M) of the real Fourier series C (..., 2H+1)."""
+    H = (C.shape[-1] - 1) // 2
+    spec = np.zeros(C.shape[:-1] + (M // 2 + 1,), dtype=complex)
+    spec[..., 0] = C[..., 0] * M
+    spec[..., 1:H + 1] = (C[..., 1:H + 1] - 1j * C[..., H + 1:]) * (0.5 * M)
+    return np.fft.irfft(spec, n=M, axis=-1)
+
+
+def _analyse(s: np.ndarray, H: int) -> np.ndarray:
+    """Real Fourier coefficients (..., 2H+1) of samples s (..., M) (DFT projection)."""
+    M = s.shape[-1]
+    w = np.fft.rfft(s, axis=-1)[..., :H + 1] * (1.0 / M)
+    out = np.empty(s.shape[:-1] + (2 * H + 1,))
+    out[..., 0] = w[..., 0].real
+    out[..., 1:H + 1] = 2.0 * w[..., 1:].real
+    out[..., H + 1:] = -2.0 * w[..., 1:].imag
+    return out
+
+
+def _ddt(C: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """Spectral time derivative of C (R, ..., 2H+1); omega (R,)."""
+    H = (C.shape[-1] - 1) // 2
+    kw = omega.reshape((-1,) + (1,) * (C.ndim - 1)) * np.arange(1, H + 1)
+    out = np.zeros_like(C)
+    out[..., 1:H + 1] = kw * C[..., H + 1:]
+    out[..., H + 1:] = -kw * C[..., 1:H + 1]
+    return out
+
+
+def _ddt_rows(T: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """``D @ T`` for matrices T (R, ..., 2H+1, n)."""
+    H = (T.shape[-2] - 1) // 2
+    kw = (omega.reshape((-1,) + (1,) * (T.ndim - 1)) * np.arange(1, H + 1)[:, None])
+    out = np.zeros_like(T)
+    out[..., 1:H + 1, :] = kw * T[..., H + 1:, :]
+    out[..., H + 1:, :] = -kw * T[..., 1:H + 1, :]
+    return out
+
+
+def _frac_coeffs(omega: np.ndarray, alpha: np.ndarray, H: int):
+    """``(k w)^alpha cos(alpha pi/2)`` and ``sin`` (R, nf, H) of ``(i k w)^alpha``."""
+    kw = omega[:, None, None] * np.arange(1, H + 1)
+    mag = kw ** alpha[:, :, None]
+    th = 0.5 * np.pi * alpha[:, :, None]
+    return mag * np.cos(th), mag * np.sin(th)
+
+
+def _frac_apply(U: np.ndarray, mc: np.ndarray, ms: np.ndarray) -> np.ndarray:
+    """``(i k w)^alpha`` applied to real coefficients U (R, nf, 2H+1); mean term 0."""
+    H = (U.shape[-1] - 1) // 2
+    a, b = U[..., 1:H + 1], U[..., H + 1:]
+    out = np.zeros_like(U)
+    out[..., 1:H + 1] = mc * a + ms * b
+    out[..., H + 1:] = mc * b - ms * a
+    return out
+
+
+def _frac_cols(T: np.ndarray, mc: np.ndarray, ms: np.ndarray) -> np.ndarray:
+    """``T @ Lambda`` for T (R, n_s, nf, N1, N1), Lambda of (R, nf) orders."""
+    H = (T.shape[-1] - 1) // 2
+    mc = mc[:, None, :, None, :]
+    ms = ms[:, None, :, None, :]
+    a, b = T[..., 1:H + 1], T[..., H + 1:]
+    out = np.zeros_like(T)
+    out[..., 1:H + 1] = mc * a - ms * b
+    out[..., H + 1:] = ms * a + mc * b
+    return out
+
+
+def _product_matrix(g: np.ndarray, H: int) -> np.ndarray:
+    """Matrix (..., N1, N1) of ``Z -> P[g(t) * E Z]`` for samples g (..., M).
+
+    Built from the DFT of g (Toeplitz plus Hankel in the harmonic index),
+    discrete-exact for any ``M >= 2H + 1``.
+    """
+    M = g.shape[-1]
+    gam = np.fft.fft(g, axis=-1) * (1.0 / M)
+    k = np.arange(H + 1)
+    Gm = gam[..., (k[:, None] - k[None, :]) % M]
+    Gp = gam[..., (k[:, None] + k[None, :]) % M]
+    S = Gm + Gp
+    Dd = Gm - Gp
+    N1 = 2 * H + 1
+    out = np.empty(g.shape[:-1] + (N1, N1))
+    aa = S.real
+    ab = Dd.imag
+    aa[..., 0, :] *= 0.5
+    ab[..., 0, :] *= 0.5
+    out[..., :H + 1, :H + 1] = aa
+    out[..., :H + 1, H + 1:] = ab[..., :, 1:]
+    out[..., H + 1:, :H + 1] = -S.imag[..., 1:, :]
+    out[..., H + 1:, H + 1:] = Dd.real[..., 1:, 1:]
+    return out
+
+
+def _solve_small(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Batched ``A^-1 b``; rows with a singular A get a least-squares answer (NaN if hopeless)."""
+    try:
+        return np.linalg.solve(A, b)
+    except np.linalg.LinAlgError:
+        out = np.empty(np.broadcast_shapes(A.shape[:-2], b.shape[:-2]) + b.shape[-2:])
+        for i in range(A.shape[0]):
+            try:
+                out[i] = np.linalg.solve(A[i], b[i])
+            except np.linalg.LinAlgError:
+                out[i] = np.linalg.lstsq(A[i], b[i], rcond=None)[0]
+        return out
+
+
+def _fd(fun, x: np.ndarray) -> np.ndarray:
+    h = 1e-6 * np.maximum(np.abs(x), 1e-9) + 1e-12
+    return (fun(x + h) - fun(x - h)) / (2 * h)
+
+
+def _product_blocks(g: np.ndarray, H: int) -> np.ndarray:
+    """:func:`_product_matrix` of g (R, nb, M), with time-constant blocks as scaled identities."""
+    R, nb, M = g.shape
+    N1 = 2 * H + 1
+    scale = np.max(np.abs(g)) if g.size else 0.0
+    const = np.all(np.abs(g - g[..., :1]) <= 1e-14 * scale, axis=(0, 2))
+    out = np.zeros((R, nb, N1, N1))
+    ci = np.flatnonzero(const)
+    if len(ci):
+        d = np.arange(N1)
+        out[:, ci[:, None], d, d] = g[:, ci, :1]
+    vi = np.flatnonzero(~const)
+    if len(vi):
+        out[:, vi] = _product_matrix(g[:, vi], H)
+    return out
+
+
+# ---------------------------------------------------------------------------
+# network structure seen by HB
+# ---------------------------------------------------------------------------
+
+class _Structure:
+    """Index maps from an :class:`Assembly` that HB needs (independent of the batch)."""
+
+    def __init__(self, asm: Assembly):
+        self.asm = asm
+        els = asm.network.elements
+        self.els = els
+        self.n_s, self.m = asm.n_states, asm.m
+        self.nmf, self.nhf = len(asm.mech_free), len(asm.hyd_free)
+        self.nr, self.ni, self.nc = len(asm.res), len(asm.ine), len(asm.com)
+        self.nmech = len(asm.mech)
+        n_s = self.n_s
+        # element displacement u_k = sum_l Cu[k, l] z_l + cx[k] x
+        self.Cu = np.zeros((self.nmech, n_s))
+        self.cx = np.zeros(self.nmech)
+        for k in range(self.nmech):
+            for col, sg in ((asm.mech_a[k], 1.0), (asm.mech_b[k], -1.0)):
+                if col >= 2:
+                    self.Cu[k, asm.zu[col - 2]] += sg
+                elif col == 1:
+                    self.cx[k] += sg
+        # force-balance rows: r[n] gets Dm[k, 2+n] F_k
+        self.Dmf = asm.Dm[:, 2:]                                   # (nmech, nmf)
+        self.Su = self.Dmf[:, :, None] * self.Cu[:, None, :]       # (nmech, nmf, n_s)
+        self.frac = list(asm.frac)
+        self.fpos = [asm.frac_pos[i] for i in self.frac]
+        self.nf = len(self.frac)
+        self.Cf = self.Cu[self.fpos] if self.nf else np.zeros((0, n_s))
+        self.cxf = self.cx[self.fpos] if self.nf else np.zeros(0)
+        self.fparam = [type(els[i].element).fractional for i in self.frac]
+        # fractional elements whose displacement involves states (the others depend on x only)
+        self.fe = [f for f in range(self.nf) if np.any(self.Cf[f] != 0.0)]
+        self.fe_elem = {self.frac[f]: j for j, f in enumerate(self.fe)}
+        # constant state couplings of the algebraic residual
+        self.rz_const = np.zeros((self.m, n_s))
+        for k in range(self.ni):
+            for h in range(1, asm.nh_all):
+                self.rz_const[self.nmf + h - 1, asm.zq[k]] += asm.Dbr[self.nr + k, h]
+        for k in range(self.nc):
+            self.rz_const[self.nmf + self.nhf + self.nr + k, asm.zs[k]] = -1.0
+        # state rates h: u' = v, (conservative) compliance volume rate q
+        self.hy_const = np.zeros((n_s, self.m))
+        for i in range(self.nmf):
+            self.hy_const[asm.zu[i], asm.iv[i]] = 1.0
+        for k in range(self.nc):
+            self.hy_const[asm.zs[k], asm.iqc[k]] = 1.0
+        # inertance pressure columns in y (None for ground)
+        self.ine_p = []
+        for k in range(self.ni):
+            a, b = asm.br_a[self.nr + k], asm.br_b[self.nr + k]
+            self.ine_p.append((asm.ip[a - 1] if a >= 1 else None, asm.ip[b - 1] if b >= 1 else None))
+        self.is_com = np.zeros(n_s, dtype=bool)
+        self.is_com[asm.zs] = True
+        self.zint = dict(asm.zint)
+        self.invariants = self._find_invariants()
+
+    def _find_invariants(self) -> list[dict]:
+        """Volume balances of closed incompressible hydraulic regions.
+
+        Returns one dict per region: ``pivot`` (state whose mean equation it
+        replaces), ``u`` list of ``(state, transformer, sign)``, ``x`` list of
+        ``(transformer, sign)``, ``c`` list of ``(compliance k, sign)``.
+        """
+        asm = self.asm
+        nh = asm.nh_all
+        parent = list(range(nh))
+
+        def find(i):
+            while parent[i] != i:
+                parent[i] = parent[parent[i]]
+                i = parent[i]
+            return i
+
+        for k in range(self.nr + self.ni):
+            a, b = find(asm.br_a[k]), find(asm.br_b[k])
+            if a != b:
+                parent[max(a, b)] = min(a, b)
+        comps: dict[int, set] = {}
+        for n in range(1, nh):
+            comps.setdefault(find(n), set()).add(n)
+        g0 = find(0)
+        out, used = [], set()
+        for root, S in comps.items():
+            if root == g0:
+                continue
+            inv = {"u": [], "x": [], "c": []}
+            for t in range(len(asm.tr)):
+                s = float((asm.tr_ha[t] in S) - (asm.tr_hb[t] in S))
+                if s == 0.0:
+                    continue
+                for col, sg in ((asm.tr_ma[t], 1.0), (asm.tr_mb[t], -1.0)):
+                    if col >= 2:
+                        inv["u"].append((int(asm.zu[col - 2]), t, s * sg))
+                    elif col == 1:
+                        inv["x"].append((t, s * sg))
+            for k in range(self.nc):
+                kk = self.nr + self.ni + k
+                s = float((asm.br_b[kk] in S) - (asm.br_a[kk] in S))
+                if s != 0.0:
+                    inv["c"].append((k, s))
+            # net structural coefficient per state
+            coef: dict[int, float] = {}
+            for l, t, s in inv["u"]:
+                coef[l] = coef.get(l, 0.0) + s
+            for k, s in inv["c"]:
+                coef[int(asm.zs[k])] = coef.get(int(asm.zs[k]), 0.0) + s
+            cands = [l for l, c in coef.items() if c != 0.0 and l not in used]
+            if not cands:
+                continue
+            inv["pivot"] = min(cands)
+            used.add(inv["pivot"])
+            out.append(inv)
+        return out
+
+
+class _Rows:
+    """Batch rows solved together: parameters, excitation, rest values, scales."""
+
+    def __init__(self, st: _Structure, prep: Prepared, omega, amp, zrest, yrest):
+        self.prep = prep
+        self.R = prep.B
+        self.omega = np.asarray(omega, dtype=float)
+        self.amp = np.asarray(amp, dtype=float)
+        self.zrest, self.yrest = zrest, yrest
+        self.alpha = (np.stack([prep.eparams[i][p] for i, p in zip(st.frac, st.fparam)], axis=1)
+                      if st.nf else np.zeros((self.R, 0)))
+        self.zscale = np.ones((self.R, st.n_s))
+        self.yscale = np.ones((self.R, st.m))
+        self.gscale = np.ones((self.R, st.n_s))
+        self.rscale = None
+        self._flat: dict = {}
+
+    _ARRAYS = ("omega", "amp", "zrest", "yrest", "alpha", "zscale", "yscale", "gscale")
+
+    def take(self, idx) -> "_Rows":
+        """The rows ``idx`` (scales and residual scales included)."""
+        idx = np.asarray(idx, dtype=int)
+        new = object.__new__(_Rows)
+        new.prep = self.prep.take(idx)
+        new.R = len(idx)
+        for a in self._ARRAYS:
+            setattr(new, a, getattr(self, a)[idx])
+        new.rscale = None if self.rscale is None else self.rscale[idx]
+        new._flat = {}
+        return new
+
+    def flat(self, M: int) -> Prepared:
+        """The rows' Prepared repeated over M instants (row-major: row, instant)."""
+        if M not in self._flat:
+            self._flat = {M: self.prep.take(np.repeat(np.arange(self.R), M))}
+        return self._flat[M]
+
+
+# ---------------------------------------------------------------------------
+# the solver
+# ---------------------------------------------------------------------------
+
+_ROW_KEYS = ("Rs", "Reff", "r", "FT", "J", "phi", "Pmin")
+_FLAT_KEYS = ("G",)
+
+
+def _ev_take(ev: dict, idx: np.ndarray, M: int) -> dict:
+    """The rows ``idx`` of an evaluation."""
+    flat = (idx[:, None] * M + np.arange(M)).reshape(-1)
+    out = {}
+    for k, v in ev.items():
+        if k in _ROW_KEYS:
+            out[k] = v[idx]
+        elif k in _FLAT_KEYS:
+            out[k] = v[flat]
+    return out
+
+
+class _HB:
+    """Harmonic-balance machinery for one assembly (see the module docstring)."""
+
+    def __init__(self, asm: Assembly, settings: HBSettings):
+        self.asm = asm
+        self.st = _Structure(asm)
+        self.set = settings
+
+    # ---------------------------------------------------------------- instants
+    def excitation(self, rows: _Rows, M: int):
+        """``x`` [m] and ``xdot`` [m/s] at the M instants, (R, M) each."""
+        th = 2 * np.pi * np.arange(M) / M
+        half = 0.5 * rows.amp[:, None]
+        return half * np.sin(th), half * rows.omega[:, None] * np.cos(th)
+
+    def frac_inputs(self, rows: _Rows, Z: np.ndarray, H: int, M: int, sel=None, with_x: bool = True):
+        """Samples (R, n, M) of ``D^alpha u`` of fractional elements ``sel`` (default all)."""
+        st = self.st
+        sel = np.arange(st.nf) if sel is None else np.asarray(sel, dtype=int)
+        U = np.einsum("fl,rln->rfn", st.Cf[sel], Z)
+        if with_x:
+            U[:, :, H + 1] += st.cxf[sel][None, :] * (0.5 * rows.amp[:, None])
+        mc, ms = _frac_coeffs(rows.omega, rows.alpha[:, sel], H)
+        return _synth(_frac_apply(U, mc, ms), M)
+
+    def compliance_volume(self, P: Prepared, k: int, s: np.ndarray, s0: np.ndarray):
+        """``W = int_{s0}^{s} C`` [m^3] and ``C(s)`` [m^5/N] of compliance k (Gauss-Legendre)."""
+        i = self.asm.com[k]
+        el, ep = self.st.els[i].element, P.eparams[i]
+        half = 0.5 * (s - s0)
+        mid = 0.5 * (s + s0)
+        W = np.zeros_like(s)
+        for xq, wq in zip(_GAUSS_X, _GAUSS_W):
+            W += wq * el.compliance(ep, mid + half * xq)
+        return W * half, el.compliance(ep, s)
+
+    # ---------------------------------------------------------------- evaluation
+    def evaluate(self, rows: _Rows, Z: np.ndarray, Y: np.ndarray, H: int, jac: bool) -> dict:
+        """Residuals, merit and (with ``jac``) the Newton system at the M instants.
+
+        Returns a dict: ``Rs`` (R, n_s, N1) state residual with the invariants
+        in place, ``r`` (R, M, m) algebraic residual, ``FT`` (R, M) [N],
+        ``Pmin`` (R,) lowest node pressure [Pa], ``phi`` (R,) merit and, with
+        ``jac``, ``Reff`` (state residual after the elimination of y), ``J``
+        (R, n_s N1, n_s N1) and ``G`` (R*M, m, 1 + n_s + nfe) =
+        ``r_y^-1 [r, r_z, r_d]``.
+        """
+        asm, st = self.asm, self.st
+        els = st.els
+        R, M = rows.R, Y.shape[1]
+        P = rows.flat(M)
+        n_s, m = st.n_s, st.m
+        RM = R * M
+        zt = _synth(Z, M)                                     # (R, n_s, M)
+        z = zt.transpose(0, 2, 1).reshape(RM, n_s)
+        xs, vs = self.excitation(rows, M)
+        x, xdot = xs.reshape(-1), vs.reshape(-1)
+        d = {}
+        if st.nf:
+            dsm = self.frac_inputs(rows, Z, H, M)
+            d = {i: dsm[:, f, :].reshape(-1) for f, i in enumerate(st.frac)}
+        y = Y.reshape(RM, m)
+        fz = asm.frozen(P, z, x, xdot, d)
+        need_jac = jac or rows.rscale is None
+        r, Jy, F, Rm = asm.evaluate(P, fz, y, jac=need_jac)
+        Pn = np.zeros((RM, asm.nh_all))
+        Pn[:, 1:] = y[:, asm.ip]
+        # state rates h and conserved quantities g
+        h = np.empty((RM, n_s))
+        g = z.copy()
+        gp = np.ones((RM, n_s))
+        h[:, asm.zu] = y[:, asm.iv]
+        dpb = Pn[:, asm.br_a] - Pn[:, asm.br_b]
+        dq_dp, dq_dq = [], []
+        for k, i in enumerate(asm.ine):
+            el, ep = els[i].element, P.eparams[i]
+            dp, q = dpb[:, st.nr + k], z[:, asm.zq[k]]
+            h[:, asm.zq[k]] = el.flow_derivative(ep, dp, q)
+            if jac:
+                fp = getattr(el, "flow_partials", None)
+                if fp is not None:
+                    a, b = fp(ep, dp, q)
+                else:
+                    a = _fd(lambda t: el.flow_derivative(ep, t, q), dp)
+                    b = _fd(lambda t: el.flow_derivative(ep, dp, t), q)
+                dq_dp.append(a)
+                dq_dq.append(b)
+        for k in range(st.nc):
+            l = asm.zs[k]
+            h[:, l] = y[:, asm.iqc[k]]
+            g[:, l], gp[:, l] = self.compliance_volume(P, k, z[:, l], np.repeat(rows.zrest[:, l], M))
+        V = np.zeros((RM, asm.nm_all))
+        V[:, 1] = xdot
+        V[:, 2:] = y[:, asm.iv]
+        vrel = V[:, asm.mech_a] - V[:, asm.mech_b]
+        for i, idx in st.zint.items():
+            k = asm.frac_pos[i]
+            h[:, idx] = np.asarray(els[i].element.state_rhs(P.eparams[i], fz["u"][:, k], vrel[:, k], d.get(i),
+                                                             z[:, idx].T)).T
+        gt = g.reshape(R, M, n_s).transpose(0, 2, 1)
+        Rg = _ddt(_analyse(gt, H), rows.omega)
+        Phi = self.invariant_values(rows, zt, gt, xs)
+        Rs = Rg - _analyse(h.reshape(R, M, n_s).transpose(0, 2, 1), H)
+        self.put_invariants(Rs, Phi)
+        out = {"Rs": Rs, "r": r.reshape(R, M, m), "FT": Rm[:, 1].reshape(R, M),
+               "Pmin": (Pn[:, 1:].reshape(R, -1).min(axis=1) if asm.nh_all > 1 else np.full(R, np.nan))}
+        if not need_jac:
+            out["phi"] = self.merit(rows, out)
+            return out
+        # ---- partials at the instants
+        u = fz["u"]
+        fe = st.fe
+        nfe = len(fe)
+        FU = np.zeros((RM, st.nmech))
+        FD = np.zeros((RM, nfe))
+        for k, i in enumerate(asm.mech):
+            el, ep = els[i].element, P.eparams[i]
+            zi = z[:, st.zint[i]].T if i in st.zint else None
+            fu, _, fdd = el.partials(ep, u[:, k], vrel[:, k], d.get(i), zi)
+            FU[:, k] = fu
+            if i in st.fe_elem:
+                FD[:, st.fe_elem[i]] = fdd
+        r_z = np.broadcast_to(st.rz_const, (RM, m, n_s)).copy()
+        if st.nmf:
+            r_z[:, :st.nmf, :] += np.einsum("qk,knl->qnl", FU, st.Su)
+        if rows.rscale is None:
+            rows.rscale = self.residual_scale(rows, Jy, r_z, M)
+        out["phi"] = self.merit(rows, out)
+        if not jac:
+            return out
+        r_d = np.zeros((RM, m, nfe))
+        for j, f in enumerate(fe):
+            r_d[:, :st.nmf, j] = FD[:, j, None] * st.Dmf[st.fpos[f]][None, :]
+        h_y = np.broadcast_to(st.hy_const, (RM, n_s, m)).copy()
+        h_z = np.zeros((RM, n_s, n_s))
+        h_d = np.zeros((RM, n_s, nfe))
+        for k in range(st.ni):
+            l = asm.zq[k]
+            pa, pb = st.ine_p[k]
+            if pa is not None:
+                h_y[:, l, pa] += dq_dp[k]
+            if pb is not None:
+                h_y[:, l, pb] -= dq_dp[k]
+            h_z[:, l, l] += dq_dq[k]
+        if st.zint:
+            self._internal_partials(P, fz, z, vrel, d, r_z, h_y, h_z, h_d)
+        rhs = np.concatenate([r[:, :, None], r_z, r_d], axis=2)
+        G = _solve_small(Jy, rhs) if m else rhs
+        hyG = np.einsum("qlm,qmc->qlc", h_y, G) if m else np.zeros((RM, n_s, 1 + n_s + nfe))
+        h_lin = h - hyG[:, :, 0]
+        hz_eff = h_z - hyG[:, :, 1:1 + n_s]
+        hd_eff = h_d - hyG[:, :, 1 + n_s:]
+        Reff = Rg - _analyse(h_lin.reshape(R, M, n_s).transpose(0, 2, 1), H)
+        self.put_invariants(Reff, Phi)
+        out.update(Reff=Reff, G=G, J=self.jacobian(rows, H, M, hz_eff, hd_eff, gp))
+        return out
+
+    def _internal_partials(self, P, fz, z, vrel, d, r_z, h_y, h_z, h_d):
+        """Finite-difference partials of mechanical elements with internal states."""
+        asm, st = self.asm, self.st
+        els = st.els
+        u = fz["u"]
+        for i, idx in st.zint.items():
+            k = asm.frac_pos[i]
+            el, ep = els[i].element, P.eparams[i]
+            zi = z[:, idx].T.copy()
+            v = vrel[:, k] if k in P.vdep else None
+            di = d.get(i)
+
+            def rhs(uu, vv, dd, zz):
+                return np.asarray(el.state_rhs(ep, uu, vv, dd, zz)).T
+
+            for j in range(len(idx)):
+                def with_j(t, j=j):
+                    zz = zi.copy()
+                    zz[j] = t
+                    return zz
+
+                dF = _fd(lambda t: el.force(ep, u[:, k], v, di, with_j(t)), zi[j])
+                r_z[:, :st.nmf, idx[j]] += dF[:, None] * st.Dmf[k][None, :]
+                h_z[:, idx, idx[j]] += _fd_vec(lambda t: rhs(u[:, k], vrel[:, k], di, with_j(t)), zi[j])
+            du = _fd_vec(lambda t: rhs(t, vrel[:, k], di, zi), u[:, k])
+            h_z[:, idx, :] += du[:, :, None] * st.Cu[k][None, None, :]
+            dv = _fd_vec(lambda t: rhs(u[:, k], t, di, zi), vrel[:, k])
+            for col, sg in ((asm.mech_a[k], 1.0), (asm.mech_b[k], -1.0)):
+                if col >= 2:
+                    h_y[:, idx, asm.iv[col - 2]] += sg * dv
+            if di is not None and i in st.fe_elem:
+                h_d[:, idx, st.fe_elem[i]] += _fd_vec(lambda t: rhs(u[:, k], vrel[:, k], t, zi), di)
+
+    # ---------------------------------------------------------------- invariants
+    def invariant_values(self, rows: _Rows, zt, gt, xs) -> list:
+        """Mean over the period of each region's volume balance [m^3], (R,) each."""
+        out = []
+        for inv in self.st.invariants:
+            phi = np.zeros(rows.R)
+            for l, t, s in inv["u"]:
+                phi += s * rows.prep.areas[:, t] * zt[:, l].mean(axis=1)
+            for t, s in inv["x"]:
+                phi += s * rows.prep.areas[:, t] * xs.mean(axis=1)
+            for k, s in inv["c"]:
+                phi += s * gt[:, self.asm.zs[k]].mean(axis=1)
+            out.append(phi)
+        return out
+
+    def put_invariants(self, Rs, Phi) -> None:
+        for inv, phi in zip(self.st.invariants, Phi):
+            Rs[:, inv["pivot"], 0] = phi
+
+    def invariant_scale(self, rows: _Rows, inv) -> np.ndarray:
+        sc = np.zeros(rows.R)
+        for l, t, s in inv["u"]:
+            sc += np.abs(rows.prep.areas[:, t]) * rows.zscale[:, l]
+        for k, s in inv["c"]:
+            sc += rows.gscale[:, self.asm.zs[k]]
+        return np.maximum(sc, 1e-300)
+
+    # ---------------------------------------------------------------- Jacobian
+    def jacobian(self, rows: _Rows, H: int, M: int, hz_eff, hd_eff, gp) -> np.ndarray:
+        """State Jacobian (R, n_s N1, n_s N1) after the elimination of y."""
+        st = self.st
+        R, n_s = rows.R, st.n_s
+        N1 = 2 * H + 1
+        J = np.zeros((R, n_s, n_s, N1, N1))
+        if n_s == 0:
+            return J.reshape(R, 0, 0)
+        hz = hz_eff.reshape(R, M, n_s * n_s).transpose(0, 2, 1)
+        nz = np.flatnonzero(np.any(hz != 0.0, axis=(0, 2)))
+        if len(nz):
+            J.reshape(R, n_s * n_s, N1, N1)[:, nz] = -_product_blocks(hz[:, nz], H)
+        Dm = _ddt_rows(np.broadcast_to(np.eye(N1), (R, N1, N1)), rows.omega)
+        Tc = {}
+        gpr = gp.reshape(R, M, n_s)
+        for l in range(n_s):
+            if st.is_com[l]:
+                Tc[l] = _product_blocks(gpr[:, None, :, l], H)[:, 0]
+                J[:, l, l] += _ddt_rows(Tc[l], rows.omega)
+            else:
+                J[:, l, l] += Dm
+        if len(st.fe):
+            nfe = len(st.fe)
+            hd = hd_eff.reshape(R, M, n_s, nfe).transpose(0, 2, 3, 1)
+            fidx = np.asarray(st.fe)
+            mc, ms = _frac_coeffs(rows.omega, rows.alpha[:, fidx], H)
+            for j, f in enumerate(st.fe):
+                ls = np.flatnonzero(np.any(hd[:, :, j] != 0.0, axis=(0, 2)))
+                if not len(ls):
+                    continue
+                T = _product_blocks(hd[:, ls, j], H)                     # (R, nl, N1, N1)
+                TL = _frac_cols(T[:, :, None], mc[:, j:j + 1], ms[:, j:j + 1])[:, :, 0]
+                for lp in np.flatnonzero(st.Cf[f]):
+                    J[:, ls, lp] -= st.Cf[f, lp] * TL
+        for inv in st.invariants:
+            p = inv["pivot"]
+            J[:, p, :, 0, :] = 0.0
+            for l, t, s in inv["u"]:
+                J[:, p, l, 0, 0] += s * rows.prep.areas[:, t]
+            for k, s in inv["c"]:
+                l = self.asm.zs[k]
+                J[:, p, l, 0, :] += s * Tc[l][:, 0, :]
+        return J.transpose(0, 1, 3, 2, 4).reshape(R, n_s * N1, n_s * N1)
+
+    # ---------------------------------------------------------------- merit
+    def merit(self, rows: _Rows, ev: dict) -> np.ndarray:
+        """Mean square of the scaled state and algebraic residuals, (R,) [-]."""
+        Rs = ev["Rs"] / (rows.omega[:, None, None] * rows.gscale[:, :, None])
+        for inv in self.st.invariants:
+            Rs[:, inv["pivot"], 0] = ev["Rs"][:, inv["pivot"], 0] / self.invariant_scale(rows, inv)
+        phi = np.mean(Rs ** 2, axis=(1, 2)) if Rs.size else np.zeros(rows.R)
+        if ev["r"].size:
+            phi = phi + np.mean((ev["r"] / rows.rscale[:, None, :]) ** 2, axis=(1, 2))
+        return np.where(np.isfinite(phi), phi, np.inf)
+
+    def residual_scale(self, rows: _Rows, Jy, r_z, M: int) -> np.ndarray:
+        """Scale (R, m) of each algebraic equation: ``sum |d r/d var| * scale(var)``, max over instants."""
+        st = self.st
+        R = rows.R
+        if st.m == 0:
+            return np.ones((R, 0))
+        Jy = np.abs(Jy).reshape(R, M, st.m, st.m)
+        rz = np.abs(r_z).reshape(R, M, st.m, st.n_s)
+        sc = np.einsum("rjic,rc->rji", Jy, rows.yscale) + np.einsum("rjil,rl->rji", rz, rows.zscale)
+        sc = sc.max(axis=1)
+        return np.maximum(sc, 1e-300 + 1e-12 * sc.max(axis=1, keepdims=True))
+
+    # ---------------------------------------------------------------- Newton
+    def step(self, rows: _Rows, ev: dict, H: int, M: int):
+        """Newton update (dZ, dY) and a finiteness flag per row."""
+        st = self.st
+        R = rows.R
+        N = st.n_s * (2 * H + 1)
+        good = np.all(np.isfinite(ev["Reff"].reshape(R, -1)), axis=1) & np.all(np.isfinite(ev["G"].reshape(R, -1)),
+                                                                             axis=1)
+        if N:
+            J = ev["J"]
+            good &= np.all(np.isfinite(J), axis=(1, 2))
+            J = np.where(good[:, None, None], J, np.eye(N))
+            rhs = np.where(good[:, None], -ev["Reff"].reshape(R, N), 0.0)
+            dZ = _solve_small(J, rhs[..., None])[..., 0].reshape(R, st.n_s, 2 * H + 1)
+        else:
+            dZ = np.zeros((R, 0, 2 * H + 1))
+        G = ev["G"]
+        corr = G[:, :, 0].copy()
+        if st.n_s:
+            dz = _synth(dZ, M).transpose(0, 2, 1).reshape(-1, st.n_s)
+            corr += np.einsum("qmc,qc->qm", G[:, :, 1:1 + st.n_s], dz)
+        if len(st.fe):
+            dd = self.frac_inputs(rows, dZ, H, M, sel=st.fe, with_x=False).transpose(0, 2, 1).reshape(-1, len(st.fe))
+            corr += np.einsum("qmc,qc->qm", G[:, :, 1 + st.n_s:], dd)
+        dY = -corr.reshape(R, M, st.m)
+        good &= np.all(np.isfinite(dZ), axis=(1, 2)) & np.all(np.isfinite(dY), axis=(1, 2))
+        return dZ, dY, good
+
+    def newton(self, rows: _Rows, Z: np.ndarray, Y: np.ndarray, H: int, maxit: int):
+        """Damped Newton on ``(Z, y_j)`` for all rows.
+
+        Returns
+        -------
+        Z, Y : solution arrays
+        ok : bool (R,)
+        its : int (R,)
+        res : float (R,)  scaled residual RMS
+        reason : object (R,)
+        FT : (R, M) transmitted force at the solution [N] (NaN where not ok)
+        pmin : (R,) lowest node pressure [Pa]
+        """
+        st = self.st
+        R, M = rows.R, Y.shape[1]
+        tol = self.set.newton_tol
+        Z, Y = Z.copy(), Y.copy()
+        ok = np.zeros(R, dtype=bool)
+        its = np.zeros(R, dtype=int)
+        res = np.full(R, np.inf)
+        reason = np.array([""] * R, dtype=object)
+        FT = np.full((R, M), np.nan)
+        pmin = np.full(R, np.nan)
+        prev = np.full(R, np.inf)
+        active = np.arange(R)
+        sub = rows
+        ev = self.evaluate(sub, Z, Y, H, jac=True)
+        for _ in range(maxit):
+            if not len(active):
+                break
+            Za, Ya = Z[active], Y[active]
+            dZ, dY, good = self.step(sub, ev, H, M)
+            step = np.max(np.abs(dZ) / sub.zscale[:, :, None], axis=(1, 2), initial=0.0)
+            if st.m:
+                step = np.maximum(step, np.max(np.abs(dY) / sub.yscale[:, None, :], axis=(1, 2)))
+            step = np.where(good, step, np.inf)
+            dZ = np.where(good[:, None, None], dZ, 0.0)
+            dY = np.where(good[:, None, None], dY, 0.0)
+            phi0 = ev["phi"]
+            evt = self.evaluate(sub, Za + dZ, Ya + dY, H, jac=True)
+            acc = good & ((evt["phi"] <= (1.0 - 1e-4) * phi0) | (step < 10 * tol) | (evt["phi"] < 1e-28))
+            lam = np.where(acc, 1.0, 0.0)
+            phi_new = np.where(acc, evt["phi"], phi0)
+            back = np.flatnonzero(good & ~acc)
+            if len(back):
+                lam_b, phi_b = self.backtrack(sub.take(back), Za[back], Ya[back], dZ[back], dY[back], H,
+                                              phi0[back], evt["phi"][back])
+                lam[back], phi_new[back] = lam_b, phi_b
+            Z[active] = Za + lam[:, None, None] * dZ
+            Y[active] = Ya + lam[:, None, None] * dY
+            its[active] += 1
+            res[active] = np.sqrt(phi_new)
+            if _DEBUG is not None:
+                _DEBUG.append((H, M, active.copy(), step.copy(), lam.copy(), phi_new.copy()))
+            pa = prev[active]
+            theta = np.where((lam == 1.0) & np.isfinite(pa), step / np.where(pa > 0, pa, 1.0), np.inf)
+            est = np.where(theta < 0.5, step * theta / (1.0 - theta), np.inf)
+            prev[active] = np.where(lam == 1.0, step, np.inf)
+            done = good & (lam == 1.0) & ((step < tol) | (est < tol))
+            for q in np.flatnonzero(~good):
+                reason[active[q]] = "singular or non-finite Newton system"
+            fin = np.flatnonzero(done)
+            ok[active[fin]] = True
+            FT[active[fin]] = evt["FT"][fin]
+            pmin[active[fin]] = evt["Pmin"][fin]
+            keep = np.flatnonzero(~done & good)
+            if len(keep) < len(active):
+                active = active[keep]
+                sub = rows.take(active)
+                sub.rscale = rows.rscale[active]
+            if not len(active):
+                break
+            if len(back) == 0:
+                ev = _ev_take(evt, keep, M) if len(keep) < len(lam) else evt
+            else:
+                ev = self.evaluate(sub, Z[active], Y[active], H, jac=True)
+        for q in active:
+            if not reason[q]:
+                reason[q] = f"Newton did not converge in {maxit} iterations (H = {H}, M = {M})"
+        return Z, Y, ok, its, res, reason, FT, pmin
+
+    def backtrack(self, rows: _Rows, Z, Y, dZ, dY, H, phi0, phi1, halvings: int = 7):
+        """Step length per row by halving until the scaled residual decreases (else the best one tried)."""
+        n = rows.R
+        lam = np.full(n, 0.5)
+        best_lam = np.zeros(n)
+        best_phi = phi0.copy()
+        one = phi1 < best_phi
+        best_phi[one], best_lam[one] = phi1[one], 1.0
+        todo = np.arange(n)
+        for _ in range(halvings):
+            sr = rows.take(todo) if len(todo) < n else rows
+            l_ = lam[todo][:, None, None]
+            pt = self.evaluate(sr, Z[todo] + l_ * dZ[todo], Y[todo] + l_ * dY[todo], H, jac=False)["phi"]
+            better = pt < best_phi[todo]
+            best_phi[todo[better]] = pt[better]
+            best_lam[todo[better]] = lam[todo][better]
+            accept = pt <= (1.0 - 1e-4 * lam[todo]) * phi0[todo]
+            todo = todo[~accept]
+            if not len(todo):
+                break
+            lam[todo] *= 0.5
+        # no decrease at all: take a small step anyway to leave a stagnation point
+        stuck = best_lam == 0.0
+        best_lam[stuck] = lam[stuck]
+        return best_lam, np.where(stuck, phi0, best_phi)
+
+    # ---------------------------------------------------------------- start
+    def linear_start(self, rows: _Rows, H: int, M: int):
+        """Rest plus the linearised first-harmonic response; sets the rows' scales.
+
+        Returns Z (R, n_s, 2H+1) and Y (R, M, m).
+        """
+        asm, st = self.asm, self.st
+        R, N1 = rows.R, 2 * H + 1
+        s = 1j * rows.omega
+        Mt, rhs, _, _ = asm.transfer_matrix(rows.prep, s)
+        nmf, nhf = st.nmf, st.nhf
+        Xc = -0.25j * rows.amp                      # complex amplitude of x at exp(i w t)
+        if Mt.shape[1]:
+            w = _solve_small(Mt, rhs[..., None])[..., 0]
+            w = np.where(np.isfinite(w), w, 0.0) * Xc[:, None]
+        else:
+            w = np.zeros((R, 0), dtype=complex)
+        Uf = w[:, :nmf]
+        Pf = np.zeros((R, asm.nh_all), dtype=complex)
+        Pf[:, 1:] = w[:, nmf:nmf + nhf]
+        Qb = w[:, nmf + nhf:]
+        zc = np.zeros((R, st.n_s), dtype=complex)
+        zc[:, asm.zu] = Uf
+        zc[:, asm.zq] = Qb[:, st.nr:st.nr + st.ni]
+        kk = st.nr + st.ni + np.arange(st.nc)
+        zc[:, asm.zs] = Pf[:, asm.br_a[kk]] - Pf[:, asm.br_b[kk]]
+        yc = np.zeros((R, st.m), dtype=complex)
+        yc[:, asm.iv] = s[:, None] * Uf
+        yc[:, asm.ip] = Pf[:, 1:]
+        yc[:, asm.iqr] = Qb[:, :st.nr]
+        yc[:, asm.iqc] = Qb[:, st.nr + st.ni:]
+        Z = np.zeros((R, st.n_s, N1))
+        Z[:, :, 0] = rows.zrest
+        Z[:, :, 1] = 2 * zc.real
+        Z[:, :, H + 1] = -2 * zc.imag
+        th = 2 * np.pi * np.arange(M) / M
+        Y = (rows.yrest[:, None, :] + 2 * yc.real[:, None, :] * np.cos(th)[None, :, None]
+             - 2 * yc.imag[:, None, :] * np.sin(th)[None, :, None])
+        rows.zscale = _floor_scale(2 * np.abs(zc), rows.zrest)
+        rows.yscale = _floor_scale(2 * np.abs(yc), rows.yrest)
+        rows.gscale = rows.zscale.copy()
+        for k in range(st.nc):
+            l, i = asm.zs[k], asm.com[k]
+            c0 = st.els[i].element.compliance(rows.prep.eparams[i], rows.zrest[:, l])
+            rows.gscale[:, l] = rows.zscale[:, l] * np.abs(c0)
+        rows.rscale = None
+        return Z, Y
+
+
+def _fd_vec(fun, x):
+    h = 1e-6 * np.maximum(np.abs(x), 1e-9) + 1e-12
+    return (fun(x + h) - fun(x - h)) / (2 * h)[:, None]
+
+
+def _floor_scale(a: np.ndarray, rest: np.ndarray) -> np.ndarray:
+    """Oscillation amplitudes with a per-variable floor (1e-6 of the batch's largest)."""
+    top = np.max(a, axis=0, keepdims=True) if a.size else a
+    floor = np.where(top > 0, 1e-6 * top,
+                     np.maximum(1e-9 * np.max(np.abs(rest), axis=0, keepdims=True, initial=0.0), 1e-12))
+    return np.maximum(a, floor)
+
+
+def _pad(Z: np.ndarray, H2: int) -> np.ndarray:
+    """Coefficients of H harmonics embedded in H2 >= H harmonics."""
+    H = (Z.shape[-1] - 1) // 2
+    out = np.zeros(Z.shape[:-1] + (2 * H2 + 1,))
+    out[..., :H + 1] = Z[..., :H + 1]
+    out[..., H2 + 1:H2 + 1 + H] = Z[..., H + 1:]
+    return out
+
+
+def _resample(Y: np.ndarray, M2: int) -> np.ndarray:
+    """Values at M2 instants from Y (R, M, m) at M instants (exact copy of shared instants)."""
+    M = Y.shape[1]
+    if M2 == M:
+        return Y.copy()
+    if M2 % M == 0:
+        f = M2 // M
+        spec = np.fft.rfft(Y, axis=1)
+        s2 = np.zeros((Y.shape[0], M2 // 2 + 1, Y.shape[2]), dtype=complex)
+        n = M // 2 + 1
+        s2[:, :n] = spec
+        if M % 2 == 0:
+            s2[:, n - 1] *= 0.5
+        out = np.fft.irfft(s2, n=M2, axis=1) * f
+        out[:, ::f] = Y
+        return out
+    idx = (np.arange(M2) * M) // M2
+    return Y[:, idx].copy()
+
+
+def _stiffness(FT: np.ndarray, amp: np.ndarray):
+    """``K = F1/X1`` [N/m] and ``|F_k|/|F_1|``, k = 2..5, of samples FT (R, M)."""
+    spec = np.fft.rfft(FT, axis=1)
+    M = FT.shape[1]
+    F1 = spec[:, 1]                       # sum_n F[n] exp(-2 pi i n / M)
+    X1 = -0.25j * amp * M                 # the same DFT of x = (amp/2) sin(2 pi n / M)
+    ratio = np.full((FT.shape[0], 4), np.nan)
+    nk = min(6, spec.shape[1])
+    if nk > 2:
+        ratio[:, :nk - 2] = np.abs(spec[:, 2:nk]) / np.maximum(np.abs(F1)[:, None], 1e-300)
+    return F1 / X1, ratio
+
+
+# ---------------------------------------------------------------------------
+# driver
+# ---------------------------------------------------------------------------
+
+def solve_hb(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSettings | None = None,
+             progress=None) -> HBResult:
+    """Periodic steady state and dynamic stiffness of every row by harmonic balance.
+
+    Parameters
+    ----------
+    asm : Assembly
+        The assembled network (any network the assembler accepts).
+    prep : Prepared
+        Batch of ``B`` rows (:meth:`Assembly.prepare`).
+    freq_hz : array_like (B,)
+        Excitation frequency of each row [Hz].
+    amp_pp_m : array_like (B,)
+        Peak-to-peak excitation amplitude of each row [m];
+        ``x(t) = (x_a/2) sin(2 pi f t)``.
+    settings : HBSettings, optional
+    progress : callable, optional
+        Called as ``progress(done_rows, total_rows)`` after each refinement round.
+
+    Returns
+    -------
+    HBResult
+        ``K`` [N/m] (NaN where not converged), ``converged``, per-row
+        ``diagnostics``, ``settings`` and, on request, ``traces``.
+    """
+    t_start = time.perf_counter()
+    st_ = settings or HBSettings()
+    B = prep.B
+    freq = np.broadcast_to(np.asarray(freq_hz, dtype=float), (B,)).copy()
+    amp = np.broadcast_to(np.asarray(amp_pp_m, dtype=float), (B,)).copy()
+    hb = _HB(asm, st_)
+    S = hb.st
+    H0 = max(1, int(st_.harmonics))
+    Hmax = max(H0, int(st_.max_harmonics))
+    M0 = max(int(st_.samples_per_harmonic) * H0, 2 * H0 + 2)
+    Mmax = max(M0, int(st_.max_samples))
+
+    zrest = asm.rest_state(prep)
+    yrest = asm.rest_unknowns(prep) if S.m else np.zeros((B, 0))
+    rows_all = _Rows(S, prep, 2 * np.pi * freq, amp, zrest, yrest)
+    Z0, Y0 = hb.linear_start(rows_all, H0, M0)
+    rows_all.rscale = None
+    Zr = list(Z0)
+    Yr = list(Y0)
+
+    K_out = np.full(B, np.nan + 0j)
+    K_last = np.full(B, np.nan + 0j)
+    conv = np.zeros(B, dtype=bool)
+    Hused = np.full(B, H0)
+    Mused = np.full(B, M0)
+    resid = np.full(B, np.nan)
+    reason = np.array([""] * B, dtype=object)
+    ratio = np.full((B, 4), np.nan)
+    kchange = np.full(B, np.nan)
+    iters = np.zeros(B, dtype=int)
+    pmin = np.full(B, np.nan)
+    final: dict[int, tuple] = {}
+
+    lvH = np.full(B, H0)
+    lvM = np.full(B, M0)
+    kind = np.array(["start"] * B, dtype=object)
+    finished = np.zeros(B, dtype=bool)
+    while not np.all(finished):
+        pend = np.flatnonzero(~finished)
+        for H, M in sorted(set(zip(lvH[pend].tolist(), lvM[pend].tolist()))):
+            g = pend[(lvH[pend] == H) & (lvM[pend] == M)]
+            rows = rows_all.take(g)
+            Z = np.stack([Zr[b] for b in g])
+            Y = np.stack([Yr[b] for b in g])
+            Z, Y, ok, its, res, why, FT, pm = hb.newton(rows, Z, Y, H, st_.max_iterations)
+            iters[g] += its
+            if st_.continuation and np.any(kind[g] == "start") and np.any(ok) and not np.all(ok):
+                Z, Y, ok, its2, res, why, FT, pm = _continuation(hb, rows, Z, Y, ok, res, why, FT, pm, H, freq[g])
+                iters[g] += its2
+            K, rt = _stiffness(np.where(ok[:, None], FT, 0.0), rows.amp)
+            for q, b in enumerate(g):
+                Hused[b], Mused[b], resid[b] = H, M, res[q]
+                if not ok[q]:
+                    reason[b] = why[q] or "Newton failed"
+                    finished[b] = True
+                    continue
+                Zr[b], Yr[b] = Z[q], Y[q]
+                ratio[b], pmin[b] = rt[q], pm[q]
+                dk = np.abs(K[q] - K_last[b]) / max(abs(K[q]), 1e-300)
+                K_last[b] = K[q]
+                if kind[b] != "start":
+                    kchange[b] = dk
+                nxt = _next_level(kind[b], dk, st_.k_tol)
+                if nxt == "done":
+                    K_out[b], conv[b], finished[b] = K[q], True, True
+                    final[b] = (Z[q], Y[q])
+                    continue
+                H2, M2 = (H, 2 * M) if nxt == "M" else (2 * H, max(M, 2 * (2 * H) + 2))
+                if H2 > Hmax or M2 > Mmax:
+                    what = "max_samples" if nxt == "M" else "max_harmonics"
+                    reason[b] = (f"K not resolved to k_tol = {st_.k_tol:g} within {what} "
+                                 f"(H = {H}, M = {M}, last relative change {dk:.2g})")
+                    finished[b] = True
+                    continue
+                kind[b] = nxt
+                lvH[b], lvM[b] = H2, M2
+                Zr[b] = _pad(Z[q], H2)
+                Yr[b] = _resample(Y[q][None], M2)[0]
+        if progress is not None:
+            progress(int(np.count_nonzero(finished)), B)
+
+    diagnostics = {"harmonics": Hused, "samples": Mused, "residual": resid, "reason": reason,
+                   "harmonic_ratio_2_5": ratio, "k_change": kchange, "iterations": iters,
+                   "min_pressure_pa": pmin, "K_last": K_last}
+    traces = _traces(hb, rows_all, final, freq, st_) if st_.traces else None
+    sdict = dict(asdict(st_))
+    sdict["elapsed_s"] = time.perf_counter() - t_start
+    return HBResult(K_out, conv, diagnostics, sdict, traces)
+
+
+def _next_level(kind: str, dk: float, tol: float) -> str:
+    """Refinement after a solve: ``"M"`` (double the instants), ``"H"`` (double H) or ``"done"``.
+
+    Instants are doubled until ``K`` settles, then harmonics until it settles.
+    """
+    if kind == "start":
+        return "M"
+    if kind == "M":
+        return "H" if dk < tol else "M"
+    return "done" if dk < tol else "H"
+
+
+def _group_keys(rows: _Rows) -> np.ndarray:
+    """Integer label per row: rows with equal amplitude and parameters share it."""
+    cols = [rows.amp]
+    for ep in rows.prep.eparams:
+        cols += [np.asarray(v, dtype=float) for v in ep.values()]
+    _, lab = np.unique(np.stack(cols, axis=1), axis=0, return_inverse=True)
+    return lab.reshape(-1)
+
+
+def _continuation(hb: _HB, rows: _Rows, Z, Y, ok, res, why, FT, pm, H, freq):
+    """Retry failed rows from converged rows of the same group, nearest in frequency first.
+
+    A failed row starts from its converged neighbour's solution at the
+    neighbour's frequency and marches to its own in 1, 2, 4 or 8 steps.
+    """
+    lab = _group_keys(rows)
+    its = np.zeros(rows.R, dtype=int)
+    maxit = hb.set.max_iterations
+    while not np.all(ok):
+        fail = np.flatnonzero(~ok)
+        src = np.full(rows.R, -1)
+        for q in fail:
+            cand = np.flatnonzero(ok & (lab == lab[q]))
+            if len(cand):
+                src[q] = cand[np.argmin(np.abs(freq[cand] - freq[q]))]
+        tried = fail[src[fail] >= 0]
+        if not len(tried):
+            break
+        om_t = rows.omega[tried]
+        om_s = rows.omega[src[tried]]
+        done = np.zeros(len(tried), dtype=bool)
+        for nsub in (1, 2, 4, 8):
+            rem = np.flatnonzero(~done)
+            if not len(rem):
+                break
+            s2 = rows.take(tried[rem])
+            Zc, Yc = Z[src[tried[rem]]].copy(), Y[src[tried[rem]]].copy()
+            okc = np.ones(len(rem), dtype=bool)
+            for j in range(1, nsub + 1):
+                s2.omega = om_s[rem] + (om_t[rem] - om_s[rem]) * (j / nsub)
+                s2.rscale = None
+                Zc, Yc, okj, itj, rj, wj, FTj, pj = hb.newton(s2, Zc, Yc, H, maxit)
+                its[tried[rem]] += itj
+                okc &= okj
+            for n_, q in enumerate(rem):
+                if okc[n_]:
+                    t = tried[q]
+                    done[q] = True
+                    Z[t], Y[t], res[t], FT[t], pm[t], why[t] = Zc[n_], Yc[n_], rj[n_], FTj[n_], pj[n_], ""
+        ok[tried[done]] = True
+        if not np.any(done):
+            break
+    return Z, Y, ok, its, res, why, FT, pm
+
+
+def _traces(hb: _HB, rows_all: _Rows, final: dict, freq, st_: HBSettings) -> dict:
+    """Periodic traces of every converged row at a common number of instants."""
+    asm, S = hb.asm, hb.st
+    els = S.els
+    B = rows_all.R
+    N = int(st_.trace_points or max((y.shape[0] for _, y in final.values()), default=64))
+    names = (["t", "x", "F_T"] + [f"force[{els[i].name}]" for i in asm.mech + asm.tr]
+             + [f"p[{n}]" for n in asm.hyd_free] + list(asm.state_names))
+    tr = {n: np.full((B, N), np.nan) for n in names}
+    for b in sorted(final):
+        Zb, Yb = final[b]
+        rows = rows_all.take(np.array([b]))
+        H = (Zb.shape[-1] - 1) // 2
+        zt = _synth(Zb[None], N)[0].T                            # (N, n_s)
+        xs, vs = hb.excitation(rows, N)
+        d = {}
+        if S.nf:
+            dsm = hb.frac_inputs(rows, Zb[None], H, N)[0]
+            d = {i: dsm[f] for f, i in enumerate(S.frac)}
+        P = rows.prep.take(np.zeros(N, dtype=int))
+        y0 = _resample(Yb[None], N)[0] if S.m else np.zeros((N, 0))
+        y, _, (F, Rm) = asm.solve(P, zt, xs[0], vs[0], d, y0, tol=1e-12, forces=True)
+        Pn = asm.pressures(y)
+        tr["t"][b] = np.arange(N) / (freq[b] * N)
+        tr["x"][b] = xs[0]
+        tr["F_T"][b] = Rm[:, 1]
+        for k, i in enumerate(asm.mech):
+            tr[f"force[{els[i].name}]"][b] = F[:, k]
+        for t, i in enumerate(asm.tr):
+            tr[f"force[{els[i].name}]"][b] = P.areas[:, t] * (Pn[:, asm.tr_ha[t]] - Pn[:, asm.tr_hb[t]])
+        for k, n in enumerate(asm.hyd_free):
+            tr[f"p[{n}]"][b] = Pn[:, 1 + k]
+        for k, n in enumerate(asm.state_names):
+            tr[n][b] = zt[:, k]
+    sign = {}
+    for k, i in enumerate(asm.mech):
+        if asm.Dm[k, 1]:
+            sign[els[i].name] = float(asm.Dm[k, 1])
+    for t, i in enumerate(asm.tr):
+        if asm.Dtm[t, 1]:
+            sign[els[i].name] = float(asm.Dtm[t, 1])
+    tr["excitation_contribution"] = sign
+    return tr

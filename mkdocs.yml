@@ -1,0 +1,79 @@
+site_name: bushframe
+site_description: Nonlinear dynamics of hydraulic bushings with fractionally damped compliance elements
+docs_dir: docs
+strict: true
+
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - Tutorials:
+      - Author a model variant: tutorials/dual-track.md
+      - Write an element plugin: tutorials/plugin.md
+      - Fit a model to measurements: tutorials/fitting.md
+  - Theory: theory.md
+  - Command line: cli.md
+  - Writing element plugins: plugins.md
+  - Reference:
+      - Model file: reference/model-file.md
+      - Element catalogue: reference/elements.md
+      - Command line options: reference/cli.md
+      - Python API: reference/api.md
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+    - search.highlight
+
+validation:
+  nav:
+    omitted_files: warn
+    not_found: warn
+  links:
+    not_found: warn
+    anchors: warn
+    absolute_links: warn
+    unrecognized_links: warn
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - def_list
+  - footnotes
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.arithmatex:
+      generic: true
+  - pymdownx.details
+  - pymdownx.highlight
+  - pymdownx.superfences
+  - pymdownx.snippets:
+      base_path: ["."]
+      check_paths: true
+
+extra_javascript:
+  - javascripts/mathjax.js
+  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
+
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: ["."]
+          options:
+            docstring_style: numpy
+            show_root_heading: true
+            show_root_full_path: true
+            show_source: false
+            members_order: source
+            filters: ["!^_"]
+            show_if_no_docstring: false
+            separate_signature: true
+            show_signature_annotations: false
+            heading_level: 2
+            merge_init_into_class: true

@@ -1,0 +1,103 @@
+"""Tests of bushframe.study and the ``bushframe study`` command (quick mode)."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from bushframe.cli import app
+from bushframe.errors import InputError
+from bushframe.fit import hb_available
+from bushframe.study import StudyOptions, find_models_dir, run_study
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "data" / "measured_dynamic_stiffness.csv"
+
+#: Smaller than ``--quick``: 5 frequencies per amplitude, 1-2 free parameters per nonlinear model.
+TINY = dict(freq_stride=10, linear_max_nfev=100, nonlinear_max_nfev=2, points_per_period=32, tolerance=1e-4,
+            trace_points_per_period=32, sensitivity_freqs=np.array([8.0, 16.0]), final_jacobian="last",
+            nonlinear_vary={"III": ["k_r", "A_x"], "IV-1": ["k_r", "eta_c"], "IV-2": ["A_x"]})
+
+
+@pytest.fixture(scope="module")
+def tiny_study(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study")
+    res = run_study(EXAMPLE, out, options=StudyOptions(**TINY), quick=True)
+    return out, res
+
+
+def test_study_writes_report_with_tables(tiny_study):
+    out, res = tiny_study
+    text = (out / "report.md").read_text()
+    for head in ("## Table 2.", "## Table 3.", "## Table 4.", "Whole study run time"):
+        assert head in text
+    # Table 3: a row per quasi-linear model with four amplitudes and the mean
+    row_I = re.search(r"^\| Model I \|(.*)\|$", text, re.M)
+    assert row_I and len(re.findall(r"\d+\.\d+ %", row_I.group(1))) == 5
+    for lab in ("Model II", "Model III", "Model IV-1", "Model IV-2"):
+        assert re.search(rf"^\| {lab} \|( \d+\.\d+ % \|){{5}}$", text, re.M), lab
+    # Table 2 normalised at 0.1 mm: the first column is 1.00 for every parameter
+    rows = re.findall(r"^\| (\w+) \[[^\]]*\][^|]* \| 1\.00 \|", text, re.M)
+    assert {"A_x", "k_c", "eta_c", "alpha_c", "k_r", "I_i", "R_i", "A_c"} <= set(rows)
+    # every figure of the paper's comparison exists and is linked
+    for key in ["fig3", "fig4"] + [f"fig{n}" for n in range(5, 17)]:
+        p = res.figures[key]
+        assert p.is_file() and p.stat().st_size > 5000, key
+        assert f"]({p.name})" in text
+    assert set(res.rms) == {"I", "II", "III", "IV-0", "IV-1", "IV-2"}
+    assert all(len(v) == 4 for v in res.rms.values())
+    assert set(res.checks) == {"II < I at every amplitude", "IV-1 < III at every amplitude",
+                               "IV-2 <= IV-1 at every amplitude"}
+    # the individual fits with their model files
+    for sub in ("I", "II"):
+        assert (out / "fits" / sub / "fitted-0.1mm.yaml").is_file()
+    for sub in ("III", "IV-1", "IV-2"):
+        assert (out / "fits" / sub / "fitted.yaml").is_file() and (out / "fits" / sub / "fit.json").is_file()
+    assert res.elapsed_s > 0 and f"{res.elapsed_s:.1f} s" in text
+
+
+def test_study_numbers_are_consistent(tiny_study):
+    out, res = tiny_study
+    # IV-0 with III's parameters reproduces III (equivalent nonlinear spring)
+    for a, v in res.rms["III"].items():
+        assert res.rms["IV-0"][a] == pytest.approx(v, rel=2e-2)
+    # the fitted linear models beat the nonlinear models started from baseline values
+    assert max(res.rms["II"].values()) < 0.2
+    # IV-2 starts at IV-1's solution with one more freedom: the fit does not get worse overall
+    m1 = np.mean(list(res.rms["IV-1"].values()))
+    m2 = np.mean(list(res.rms["IV-2"].values()))
+    assert m2 <= m1 * (1 + 1e-6)
+
+
+def test_study_cli_errors(tmp_path):
+    runner = CliRunner()
+    r = runner.invoke(app, ["study", "--data", str(tmp_path / "none.csv"), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "file not found" in " ".join(r.output.split())
+    r = runner.invoke(app, ["study", "--data", str(EXAMPLE), "--out", str(tmp_path / "o"), "--models",
+                            str(tmp_path)])
+    assert r.exit_code == 2 and "I.yaml" in r.output
+    r = runner.invoke(app, ["study", "--data", str(EXAMPLE), "--out", str(tmp_path / "o"), "--method", "tf"])
+    assert r.exit_code == 2 and "hb or rk4gl" in " ".join(r.output.split())
+
+
+def test_study_needs_k0(tmp_path):
+    csv = tmp_path / "d.csv"
+    csv.write_text("amplitude_pp_mm,frequency_hz,stiffness_magnitude_n_per_mm,loss_angle_deg\n0.1,1,1000,3\n")
+    with pytest.raises(InputError, match="K0"):
+        run_study(csv, tmp_path / "o")
+
+
+def test_models_dir_default():
+    d = find_models_dir()
+    assert (d / "IV-2.yaml").is_file()
+
+
+@pytest.mark.slow
+def test_study_quick_cli(tmp_path):
+    """The documented smoke run: ``bushframe study --quick``."""
+    r = CliRunner().invoke(app, ["study", "--data", str(EXAMPLE), "--out", str(tmp_path), "--quick", "-q"])
+    assert r.exit_code == 0, r.output
+    assert "## Table 4." in (tmp_path / "report.md").read_text()
