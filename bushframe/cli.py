@@ -343,7 +343,8 @@ def run(
                 err.print(f"settings: {settings}")
             err.print(f"chunks: {len(plan.chunks)} ({plan.reason}); memory estimate "
                       f"{_fmt_bytes(plan.peak_bytes)} of {_fmt_bytes(plan.limit_bytes)} allowed")
-        extra = {"command_settings": {"amplitudes_mm": (amps * 1e3).tolist(), "frequencies_hz": fr.tolist(),
+        extra = {"command_settings": {"amplitudes": amplitudes, "freqs": freqs, "n_amplitudes": len(amps),
+                                      "n_frequencies": len(fr), "method": meth, "set": list(set_),
                                       "format": fmt, "jobs": plan.jobs, "chunk_rows": chunk_rows,
                                       "max_memory_bytes": limit, "plot": not no_plot},
                  "data": None if data is None else {"file": os.path.abspath(data), "n_points": len(measured)}}

@@ -154,10 +154,12 @@ class Element:
     # -- metadata helpers -------------------------------------------------
     @classmethod
     def param_names(cls) -> tuple[str, ...]:
+        """Names of the declared parameters, in declaration order."""
         return tuple(p.name for p in cls.parameters)
 
     @classmethod
     def spec(cls, name: str) -> ParamSpec:
+        """The :class:`ParamSpec` of parameter ``name`` (KeyError if undeclared)."""
         for p in cls.parameters:
             if p.name == name:
                 return p

@@ -728,8 +728,9 @@ def _scaling(model: Model, keys: list[str]) -> tuple[_Scaling, list[str]]:
         elif low is not None and high is not None:
             s = (high - low) / 2
         else:
+            lacks = "bounds" if low is None and high is None else ("a max bound" if high is None else "a min bound")
             raise InputError(
-                f"free parameter {k!r} starts at 0 and has no bounds: the fitter cannot choose its scale",
+                f"free parameter {k!r} starts at 0 and lacks {lacks}: the fitter cannot choose its scale",
                 file=model.path,
                 hint=f"give {e.name!r} a nonzero start value, or both 'min:' and 'max:' in the model file")
         x0.append(v)
@@ -1034,7 +1035,6 @@ def _fit_one(model, data, free, method, settings, max_nfev, K0, diff_step, rcond
     at_bound = []
     for j in range(len(keys)):
         tol = 1e-3   # within 0.1 % (log scaling) or 0.1 % of |x0| of the bound
-
         if np.isfinite(lo_u[j]) and u[j] - lo_u[j] <= tol:
             at_bound.append("min")
         elif np.isfinite(hi_u[j]) and hi_u[j] - u[j] <= tol:
@@ -1079,7 +1079,7 @@ def _fit_one(model, data, free, method, settings, max_nfev, K0, diff_step, rcond
         iterations=int(opt.njev or 0), nfev=int(opt.nfev), n_model_evals=ev.n_sets, n_batches=ev.n_batches,
         elapsed_s=time.perf_counter() - t0, success=success, message=message,
         cost=0.5 * float(np.sum(np.where(np.concatenate([ok_fit] * 2), r, 0.0) ** 2)),
-        residual_std=float(np.sqrt(np.sum(r ** 2) / dof)), singular_values=svals, non_identifiable=combos,
+        residual_std=float(np.sqrt(np.sum(r[np.concatenate([ok_fit] * 2)] ** 2) / dof)), singular_values=svals, non_identifiable=combos,
         notes=notes, settings=sett, data_source=str(getattr(data, "source", "")))
 
 

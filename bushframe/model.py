@@ -6,6 +6,8 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from .assembler import Assembly
 from .errors import InputError
 from .network import Network
@@ -140,6 +142,71 @@ class Model:
                     return spec.unit
         return self.parameters[name].unit if name in self.parameters else None
 
+    def check_rest(self, amplitudes_m=None) -> None:
+        """Refuse a model that is not in equilibrium at rest (``x = 0``, every state at its rest value).
+
+        The transfer function linearises about rest and time marching starts
+        there; if a state still moves at rest (typically a track between two
+        chambers whose rest pressures differ: a preloaded chamber at ``p0``
+        next to one closed by an unloaded linear wall), the steady state drifts
+        away from what the transfer function describes. Raises InputError
+        naming the state and the pressures at its ends.
+
+        Parameters
+        ----------
+        amplitudes_m : array_like, optional
+            Amplitudes at which to check (tables of parameters over amplitude);
+            default 1 mm and the table amplitudes.
+        """
+        asm = self.assembly()
+        if asm.n_states == 0:
+            return
+        amps = amplitudes_m
+        if amps is None:
+            amps = sorted({1e-3} | {float(a) for p in self.parameters.values() if p.is_table
+                                    for a in p.table_amplitudes})
+        amps = np.unique(np.asarray(amps, dtype=float))
+        try:
+            prep = asm.prepare(self.parameters.evaluate(amps), len(amps))
+            z = asm.rest_state(prep)
+            y = asm.rest_unknowns(prep)
+            zero = np.zeros(len(amps))
+            d = {i: zero for i in asm.frac}
+            with np.errstate(all="ignore"):
+                dz0 = asm.derivatives(prep, z, y, zero, zero, d)
+                # reference rates: the same derivatives after a 1 mm step of the excitation
+                x1 = np.full(len(amps), 1e-3)
+                y1, ok, _ = asm.solve(prep, z, x1, zero, d, y)
+                dz1 = asm.derivatives(prep, z, y1, x1, zero, d) - dz0
+        except (AttributeError, TypeError, NotImplementedError):  # assembler API changed: skip this check
+            return
+        scale = np.max(np.abs(dz1), axis=0)
+        bad = np.abs(dz0) > 1e-6 * scale[None, :] + 1e-300
+        bad &= np.isfinite(dz0)
+        if not np.any(bad):
+            return
+        k = int(np.flatnonzero(np.any(bad, axis=0))[0])
+        name = asm.state_names[k] if k < len(asm.state_names) else f"state {k}"
+        P = asm.pressures(y)
+        detail = ""
+        els = self.network.elements
+        for j, i in enumerate(asm.ine):
+            if asm.zq[j] == k:
+                a, b = els[i].ports["between"]
+                pa, pb = P[0, asm.hcol[a]], P[0, asm.hcol[b]]
+                detail = (f": at rest node {a!r} is at {pa:.6g} Pa and node {b!r} at {pb:.6g} Pa, so the flow "
+                          f"through {els[i].name!r} accelerates")
+        el_path = ()
+        for el in els:
+            if el.name in name:
+                el_path = el.path
+                break
+        raise self.network.error(el_path, f"the model is not in equilibrium at rest: {name} changes at "
+                                 f"x = 0{detail}",
+                                 "make the rest pressures of connected chambers equal (p0 of compliances, the "
+                                 "preload of chamber walls: cubic_compliance_spring rests at p0, a linear spring "
+                                 "at 0), or use gauge pressures throughout")
+
     def check_file_bounds(self, keys, origin: str) -> None:
         """Refuse values of ``keys`` outside the min/max the model file declares for them."""
         for key in keys:
@@ -248,4 +315,5 @@ def load_model(path: str | Path, overrides: dict[str, float | str] | None = None
         si = {str(k): _override_si(m, str(k), v, "--set") for k, v in overrides.items()}
         m = m.with_values(si, origin="--set")
         m.check_file_bounds(si, "--set")
+    m.check_rest()
     return m

@@ -56,6 +56,7 @@ class Parameter:
 
     @property
     def is_table(self) -> bool:
+        """Whether the parameter is a table over peak-to-peak amplitude."""
         return self.table_amplitudes is not None
 
     def evaluate(self, amplitude_m) -> np.ndarray:
@@ -107,6 +108,7 @@ class Parameters(MutableMapping):
         return len(self._d)
 
     def copy(self) -> "Parameters":
+        """A deep copy (parameters and tables are not shared)."""
         return Parameters({k: _copy.deepcopy(v) for k, v in self._d.items()})
 
     def evaluate(self, amplitude_m) -> dict[str, np.ndarray]:

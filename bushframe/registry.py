@@ -75,6 +75,7 @@ class Registry:
         return sorted(self._scan())
 
     def info(self, name: str) -> ElementInfo:
+        """What is known of element type ``name`` (its entry point, distribution, load error)."""
         infos = self._scan()
         if name not in infos:
             raise KeyError(name)

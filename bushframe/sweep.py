@@ -153,10 +153,13 @@ class SweepResult:
             return []
         out: dict[str, list] = {}
         for i in self.done_rows:
+            kinds = set()
             for msg in w[i] or ():
                 kind = msg.split(":", 1)[0]
                 ent = out.setdefault(kind, [0, msg])
-                ent[0] += 1
+                if kind not in kinds:
+                    ent[0] += 1
+                    kinds.add(kind)
         return [(k, n, m) for k, (n, m) in out.items()]
 
 
@@ -419,6 +422,48 @@ def _friction_stats(model: Model, prep, traces: dict | None, B: int) -> dict[str
     return out
 
 
+#: |lambda h| beyond which classical RK4 is unstable (the real-axis end of its stability region).
+RK4_STABILITY_LIMIT = 2.78
+
+
+def _rk4_stability(asm, prep, h: np.ndarray) -> np.ndarray:
+    """Largest ``|lambda| h`` per row: eigenvalues of the state equations linearised at rest.
+
+    The algebraic unknowns are eliminated by the assembler's own solve; a
+    fractional element contributes its instantaneous GL term ``h^-alpha u``
+    (the ``j = 0`` weight), which is what makes it stiff. Finite differences,
+    ``n_states + 1`` batched solves. NaN where it cannot be evaluated.
+    """
+    B, n = prep.B, asm.n_states
+    if n == 0:
+        return np.zeros(B)
+    z0 = asm.rest_state(prep)
+    y0 = asm.rest_unknowns(prep)
+    zero = np.zeros(B)
+    els = asm.network.elements
+    alphas = {i: np.asarray(prep.eparams[i][type(els[i].element).fractional], dtype=float) for i in asm.frac}
+    fpos = {i: asm.frac_pos[i] for i in asm.frac}
+    u0 = asm.element_displacements(z0, zero)
+
+    def f(z):
+        u = asm.element_displacements(z, zero)
+        d = {i: h ** (-alphas[i]) * (u[:, k] - u0[:, k]) for i, k in fpos.items()}
+        y, ok, _ = asm.solve(prep, z, zero, zero, d, y0, tol=1e-12)
+        return asm.derivatives(prep, z, y, zero, zero, d)
+    f0 = f(z0)
+    J = np.empty((B, n, n))
+    for k in range(n):
+        e = np.maximum(np.abs(z0[:, k]) * 1e-7, 1e-9)
+        zp = z0.copy()
+        zp[:, k] += e
+        J[:, :, k] = (f(zp) - f0) / e[:, None]
+    ok = np.all(np.isfinite(J.reshape(B, -1)), axis=1)
+    out = np.full(B, np.nan)
+    if np.any(ok):
+        out[ok] = np.max(np.abs(np.linalg.eigvals(J[ok])), axis=1) * h[ok]
+    return out
+
+
 def _tf_chunk(asm, prep, freq):
     B = len(freq)
     K = asm.stiffness(prep, 2j * np.pi * freq)
@@ -433,7 +478,7 @@ def _tf_chunk(asm, prep, freq):
             Ms = M / np.maximum(A.max(axis=2, keepdims=True), 1e-300)
             Ms = Ms / np.maximum(np.abs(Ms).max(axis=1, keepdims=True), 1e-300)
             cond = np.linalg.cond(Ms)
-            ill = finite & ~(cond < 1e13)
+            ill = finite & ~(cond < 1e15)
             for r in np.flatnonzero(ill):
                 reason[r] = f"ill-conditioned linear system (condition number {cond[r]:.2g})"
             finite &= ~ill
@@ -458,6 +503,12 @@ def _solve_chunk(model: Model, method: str, settings, amp, freq, progress=None):
             return _tf_chunk(asm, prep, freq)
         if method == "rk4gl":
             try:
+                stab = _rk4_stability(asm, prep, 1.0 / (np.asarray(freq, dtype=float) * int(settings.points_per_period)))
+            except (BushframeError, KeyboardInterrupt, MemoryError):
+                raise
+            except Exception:  # noqa: BLE001 - the estimate is advisory
+                stab = np.full(B, np.nan)
+            try:
                 res = solve_rk4gl(asm, prep, freq, amp, st, progress=progress)
             except (BushframeError, KeyboardInterrupt, MemoryError):
                 raise
@@ -466,7 +517,7 @@ def _solve_chunk(model: Model, method: str, settings, amp, freq, progress=None):
                     raise
                 st = settings
                 res = solve_rk4gl(asm, prep, freq, amp, st, progress=progress)
-            diag = {"periods": np.asarray(res.periods), "change": np.asarray(res.change),
+            diag = {"periods": np.asarray(res.periods), "change": np.asarray(res.change), "rk4_lambda_h": stab,
                     "min_pressure_pa": np.asarray(res.min_pressure),
                     "reason": np.array(res.reason, dtype=object)}
             if res.harmonics is not None:
@@ -475,10 +526,10 @@ def _solve_chunk(model: Model, method: str, settings, amp, freq, progress=None):
             if te is not None:
                 diag["history_truncation_error"] = np.asarray(te)
             info = {"steps": int(res.steps)}
-            for key in ("row_steps", "engine"):
+            for key, label in (("row_steps", "row_steps"), ("engine", "history_engine")):
                 v = getattr(res, key, None)
                 if v not in (None, "", 0):
-                    info[key] = v
+                    info[label] = v
             K, conv, traces, periods = np.asarray(res.K), np.asarray(res.converged), res.traces, res.periods
         else:
             from .solvers.hb import solve_hb  # noqa: PLC0415  (loaded on demand)
@@ -671,6 +722,18 @@ def _postprocess(model: Model, method: str, settings, K, conv, diag, periods, va
     for r in np.flatnonzero(bad):
         reason[r] = reason[r] or "non-finite stiffness"
     conv = conv & ~bad
+    lh = diag.get("rk4_lambda_h")
+    if method == "rk4gl" and lh is not None:
+        lh = np.asarray(lh, dtype=float)
+        for r in np.flatnonzero(lh > RK4_STABILITY_LIMIT):
+            n_need = int(np.ceil(int(settings.points_per_period) * lh[r] / (0.9 * RK4_STABILITY_LIMIT)))
+            why = (f"time step beyond the RK4 stability limit: |lambda h| = {lh[r]:.3g} > {RK4_STABILITY_LIMIT} for "
+                   f"the fastest mode of the linearised network; use --points-per-period {n_need} or more")
+            if conv[r]:
+                reason[r] = why
+            elif not reason[r] or reason[r].startswith("diverged"):
+                reason[r] = why + (f" ({reason[r]})" if reason[r] else "")
+        conv = conv & ~(lh > RK4_STABILITY_LIMIT)
     K = np.where(conv, K, np.nan + 0j)
     warns = np.empty(n, dtype=object)
     for i in range(n):
@@ -683,7 +746,7 @@ def _postprocess(model: Model, method: str, settings, K, conv, diag, periods, va
     fr = diag.get("friction_max_sigma_v")
     if isinstance(fr, dict):
         for name, val in fr.items():
-            val = np.asarray(val, dtype=float)
+            val = fr[name] = np.where(conv, np.asarray(val, dtype=float), np.nan)
             for i in np.flatnonzero(conv & (val < _SLIDE_THRESHOLD)):
                 warns[i].append(f"friction never slides: element {name!r} keeps |sigma v| <= {val[i]:.3g} < 1 "
                                 "over the period (it acts as a viscous damper mu*sigma)")
@@ -757,6 +820,7 @@ def run(model: Model, amplitudes_m, freqs_hz, method: str | None = None,
     amp, freq = batch_grid(amplitudes_m, freqs_hz)
     n = len(amp)
     model.assembly()  # topology errors before anything runs
+    model.check_rest(np.unique(amp))  # a model not at rest at x = 0 would drift away from its linearisation
     plan = plan_chunks(model, n, method, settings, jobs=jobs, chunk_rows=chunk_rows, memory_limit=memory_limit)
 
     sdict: dict = {"method": method}

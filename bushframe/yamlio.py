@@ -235,7 +235,15 @@ def load_yaml(source: str | os.PathLike, *, text: str | None = None) -> tuple[ob
         text = read_text(name)
     elif len(text.encode("utf-8", "surrogatepass")) > MAX_YAML_BYTES:
         raise InputError("YAML text is too large", file=name, hint="at most 5 MB is read")
-    loader = _SafeLoader(text)
+    try:
+        loader = _SafeLoader(text)
+    except yaml.reader.ReaderError as exc:  # control characters are checked when the reader starts
+        pos = int(getattr(exc, "position", 0) or 0)
+        line = text.count("\n", 0, pos) + 1
+        column = pos - (text.rfind("\n", 0, pos) + 1) + 1
+        code = exc.character if isinstance(exc.character, int) else ord(str(exc.character)[:1] or "?")
+        raise InputError(f"invalid YAML: character U+{code:04X} is not allowed", file=name, line=line,
+                         column=column, hint="remove the control character (a YAML file is printable text)") from None
     try:
         try:
             root = loader.get_single_node()

@@ -216,8 +216,6 @@ def test_testing_module_is_fully_documented():
     assert [m for m in _undocumented() if m.startswith("bushframe.testing")] == []
 
 
-@pytest.mark.xfail(strict=True, reason="public API members without docstrings (listed in the message); "
-                                       "the lead adds them, then drop this mark")
 def test_public_api_has_docstrings():
     missing = _undocumented()
     assert not missing, "no docstring: " + ", ".join(missing)

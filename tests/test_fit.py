@@ -251,7 +251,7 @@ def test_free_parameter_without_bounds_at_zero():
     # beta_C2 has no bounds; at 0 the fitter cannot scale it
     m0 = m.copy()
     m0.parameters["beta_C2"].value = 0.0
-    with pytest.raises(InputError, match="starts at 0 and has no bounds"):
+    with pytest.raises(InputError, match="starts at 0 and lacks bounds"):
         fit(m0, data, vary=["beta_C2"], method="tf")
 
 
@@ -397,3 +397,29 @@ def test_recover_IV1_hb():
 @pytest.mark.slow
 def test_recover_IV1_rk4gl():
     _nonlinear_recovery("rk4gl", RK4GLSettings(points_per_period=32, tolerance=1e-5))
+
+
+def test_table_entries_perturbed_only_at_their_amplitudes(monkeypatch):
+    """IV-2 joint fit: a perturbation of A_x@a is evaluated only at the points of amplitude a."""
+    from bushframe import fit as fitmod
+
+    m = load_model(MODELS / "IV-2.yaml")
+    amps = [1e-4, 5e-4, 1e-3, 2e-3]
+    true = m.with_values({"A_x@0.5mm": 3.2e-3, "A_x@2mm": 3.4e-3})
+    data = synthetic(true, amps, FREQS[::5], method="tf")
+    calls = []
+    orig = fitmod.Evaluator._solve
+
+    def spy(self, prep, amp, freq):
+        calls.append(prep.B)
+        return orig(self, prep, amp, freq)
+
+    monkeypatch.setattr(fitmod.Evaluator, "_solve", spy)
+    res = fit(m, data, vary=["A_x", "k_r"], method="tf")
+    n = len(data)
+    # forward Jacobian: k_r at all 40 points + 4 entries x 10 points (not 5 x 40)
+    assert n + 4 * (n // 4) in calls
+    assert 5 * n not in calls
+    for k, v in {"A_x@0.1mm": 3.0e-3, "A_x@0.5mm": 3.2e-3, "A_x@1mm": 3.06e-3, "A_x@2mm": 3.4e-3}.items():
+        assert res.values[k] == pytest.approx(v, rel=0.02), k
+        assert res.parameters[k].stderr is not None

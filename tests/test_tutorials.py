@@ -150,12 +150,13 @@ def test_tutorial_model_file_is_valid():
                                        "jitter at 1e-37 (lead to fix, then drop this mark)")
 def test_decoupler_orifice_between_the_chambers(tmp_path):
     from bushframe.model import load_model
-    from bushframe.sweep import run
 
     text = (ROOT / "model_defs" / "IV-1.yaml").read_text(encoding="utf-8")
     text = text.replace("excitation:", "  - {name: decoupler, type: resistor, between: [chamber1, chamber2], "
                                        "R: 3.0e9}\nexcitation:")
     path = tmp_path / "decoupler.yaml"
     path.write_text(text)
-    res = run(load_model(path), [0.1e-3], [12.0], "tf")
-    assert res.converged.all()
+    m = load_model(path)
+    asm = m.assembly()
+    prep = asm.prepare(m.parameters.evaluate(np.array([1e-3])), 1)
+    asm.rest_unknowns(prep)                    # what `bushframe validate` and every time solver do

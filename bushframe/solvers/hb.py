@@ -65,6 +65,8 @@ sub-steps when needed.
 """
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -75,7 +77,6 @@ from ..assembler import Assembly, Prepared
 __all__ = ["HBSettings", "HBResult", "solve_hb"]
 
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(6)
-_DEBUG = None
 
 
 @dataclass
@@ -104,10 +105,17 @@ class HBSettings:
     continuation : bool
         Retry rows that fail from the linear start by continuation in
         frequency from converged rows of the same amplitude and parameters.
+    blas_threads : int, optional
+        BLAS threads of the calling thread while solving (restored after).
+        1 (default) is fastest for the batched dense solves, one matrix per
+        call; None leaves the library setting. Applies to OpenBLAS only.
     traces : bool
         Return the periodic time traces of every converged row.
     trace_points : int, optional
-        Instants per period of the traces (default: the largest ``M`` used).
+        Instants per period of the traces (default 256). Rows solved at a
+        multiple of it give their own converged instants; the others solve
+        the algebraic equations at the trace instants for their converged
+        states.
 
     Notes
     -----
@@ -124,6 +132,7 @@ class HBSettings:
     samples_per_harmonic: int = 4
     max_samples: int = 4096
     continuation: bool = True
+    blas_threads: int | None = 1
     traces: bool = False
     trace_points: int | None = None
 
@@ -162,6 +171,49 @@ class HBResult:
     diagnostics: dict = field(default_factory=dict)
     settings: dict = field(default_factory=dict)
     traces: dict | None = None
+
+
+# ---------------------------------------------------------------------------
+# BLAS threads
+# ---------------------------------------------------------------------------
+
+_BLAS_SETTER: list = []
+
+
+def _blas_thread_setter():
+    """``openblas_set_num_threads_local`` of the OpenBLAS numpy uses, or None (cached)."""
+    if not _BLAS_SETTER:
+        fun = None
+        try:
+            with open("/proc/self/maps") as fh:
+                paths = sorted({ln.split()[-1] for ln in fh if "openblas" in ln.lower() and "/" in ln})
+            for path in paths:
+                lib = ctypes.CDLL(path)
+                fun = getattr(lib, "openblas_set_num_threads_local", None)
+                if fun is not None:
+                    fun.restype, fun.argtypes = ctypes.c_int, [ctypes.c_int]
+                    break
+        except (OSError, AttributeError, IndexError):
+            fun = None
+        _BLAS_SETTER.append(fun)
+    return _BLAS_SETTER[0]
+
+
+@contextlib.contextmanager
+def _blas_threads(n: int | None):
+    """Set the calling thread's BLAS threads to n for the block (no-op if unsupported)."""
+    fun = _blas_thread_setter() if n else None
+    old = None
+    if fun is not None:
+        try:
+            old = fun(int(n))
+        except (OSError, ValueError):
+            old = None
+    try:
+        yield
+    finally:
+        if old is not None:
+            fun(old)
 
 
 # ---------------------------------------------------------------------------
@@ -238,6 +290,36 @@ def _frac_cols(T: np.ndarray, mc: np.ndarray, ms: np.ndarray) -> np.ndarray:
     return out
 
 
+_PRODUCT_MAPS: dict = {}
+
+
+def _product_map(H: int, M: int):
+    """Gather indices and signs of :func:`_product_matrix` for (H, M), cached."""
+    key = (H, M)
+    if key not in _PRODUCT_MAPS:
+        k = np.arange(H + 1)
+        km = (k[:, None] - k[None, :]) % M
+        kp = (k[:, None] + k[None, :]) % M
+        N1 = 2 * H + 1
+        i1 = np.empty((N1, N1), dtype=np.intp)
+        i2 = np.empty((N1, N1), dtype=np.intp)
+        s1 = np.empty((N1, N1))
+        s2 = np.empty((N1, N1))
+        # v = [Re gamma (M), Im gamma (M)]; entry = s1 v[i1] + s2 v[i2]
+        i1[:H + 1, :H + 1], i2[:H + 1, :H + 1] = km, kp                         # a <- a: Re(g_- + g_+)
+        s1[:H + 1, :H + 1], s2[:H + 1, :H + 1] = 1.0, 1.0
+        i1[:H + 1, H + 1:], i2[:H + 1, H + 1:] = M + km[:, 1:], M + kp[:, 1:]   # a <- b: Im(g_- - g_+)
+        s1[:H + 1, H + 1:], s2[:H + 1, H + 1:] = 1.0, -1.0
+        i1[H + 1:, :H + 1], i2[H + 1:, :H + 1] = M + km[1:, :], M + kp[1:, :]   # b <- a: -Im(g_- + g_+)
+        s1[H + 1:, :H + 1], s2[H + 1:, :H + 1] = -1.0, -1.0
+        i1[H + 1:, H + 1:], i2[H + 1:, H + 1:] = km[1:, 1:], kp[1:, 1:]         # b <- b: Re(g_- - g_+)
+        s1[H + 1:, H + 1:], s2[H + 1:, H + 1:] = 1.0, -1.0
+        s1[0] *= 0.5                                                           # the mean row
+        s2[0] *= 0.5
+        _PRODUCT_MAPS[key] = (i1.reshape(-1), i2.reshape(-1), s1.reshape(-1), s2.reshape(-1))
+    return _PRODUCT_MAPS[key]
+
+
 def _product_matrix(g: np.ndarray, H: int) -> np.ndarray:
     """Matrix (..., N1, N1) of ``Z -> P[g(t) * E Z]`` for samples g (..., M).
 
@@ -246,22 +328,67 @@ def _product_matrix(g: np.ndarray, H: int) -> np.ndarray:
     """
     M = g.shape[-1]
     gam = np.fft.fft(g, axis=-1) * (1.0 / M)
-    k = np.arange(H + 1)
-    Gm = gam[..., (k[:, None] - k[None, :]) % M]
-    Gp = gam[..., (k[:, None] + k[None, :]) % M]
-    S = Gm + Gp
-    Dd = Gm - Gp
+    v = np.concatenate([gam.real, gam.imag], axis=-1)
+    i1, i2, s1, s2 = _product_map(H, M)
     N1 = 2 * H + 1
-    out = np.empty(g.shape[:-1] + (N1, N1))
-    aa = S.real
-    ab = Dd.imag
-    aa[..., 0, :] *= 0.5
-    ab[..., 0, :] *= 0.5
-    out[..., :H + 1, :H + 1] = aa
-    out[..., :H + 1, H + 1:] = ab[..., :, 1:]
-    out[..., H + 1:, :H + 1] = -S.imag[..., 1:, :]
-    out[..., H + 1:, H + 1:] = Dd.real[..., 1:, 1:]
-    return out
+    out = v[..., i1] * s1
+    out += v[..., i2] * s2
+    return out.reshape(g.shape[:-1] + (N1, N1))
+
+
+class _TriSolve:
+    """Batched solve of the algebraic Jacobian by its block-triangular order.
+
+    Uses :meth:`Assembly.block_plan`: equations are matched to unknowns and
+    grouped into levels whose blocks only read unknowns of earlier levels, so
+    ``J x = b`` is a forward substitution (divisions for 1 x 1 blocks, small
+    dense solves otherwise). Instants with a negligible pivot fall back to a
+    dense LU.
+    """
+
+    def __init__(self, plan, m: int):
+        self.m = m
+        self.steps = []
+        done: list = []
+        for lv in plan.levels:
+            for br, bc in lv.blocks:
+                br = np.asarray(br, dtype=np.intp)
+                bc = np.asarray(bc, dtype=np.intp)
+                prev = np.asarray(done, dtype=np.intp)
+                # flat indices into J.reshape(N, m*m) of the coupling to earlier unknowns
+                cpl = (br[:, None] * m + prev[None, :]) if len(prev) else None
+                self.steps.append((br, bc, prev, cpl))
+            done += [int(c) for c in lv.cols]
+
+    def solve(self, J: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``J^-1 b`` for J (N, m, m), b (N, m, q)."""
+        N, m, q = b.shape
+        Jt = np.ascontiguousarray(J.transpose(1, 2, 0))          # (m, m, N): instants last
+        bt = np.ascontiguousarray(b.transpose(1, 2, 0))          # (m, q, N)
+        Xt = np.empty_like(bt)
+        bad = np.zeros(N, dtype=bool)
+        for br, bc, prev, _ in self.steps:
+            if len(bc) == 1:
+                r, c = br[0], bc[0]
+                rhs = bt[r].copy()
+                for c2 in prev:
+                    rhs -= Jt[r, c2] * Xt[c2]
+                piv = Jt[r, c]
+                bad |= np.abs(piv) <= 1e-13 * np.max(np.abs(Jt[r]), axis=0)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    Xt[c] = rhs / piv
+            else:
+                rhs = bt[br].copy()                               # (nb, q, N)
+                for c2 in prev:
+                    rhs -= Jt[br, c2][:, None, :] * Xt[c2][None]
+                A = Jt[br[:, None], bc[None, :]].transpose(2, 0, 1)   # (N, nb, nb)
+                Xt[bc] = _solve_small(A, rhs.transpose(2, 0, 1)).transpose(1, 2, 0)
+        X = Xt.transpose(2, 0, 1)
+        if np.any(bad):
+            X = X.copy()
+            idx = np.flatnonzero(bad)
+            X[idx] = _solve_small(J[idx], b[idx])
+        return X
 
 
 def _solve_small(A: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -484,6 +611,7 @@ class _HB:
         self.asm = asm
         self.st = _Structure(asm)
         self.set = settings
+        self.tri = None
 
     # ---------------------------------------------------------------- instants
     def excitation(self, rows: _Rows, M: int):
@@ -514,7 +642,7 @@ class _HB:
         return W * half, el.compliance(ep, s)
 
     # ---------------------------------------------------------------- evaluation
-    def evaluate(self, rows: _Rows, Z: np.ndarray, Y: np.ndarray, H: int, jac: bool) -> dict:
+    def evaluate(self, rows: _Rows, Z: np.ndarray, Y: np.ndarray, H: int, jac: bool, full: bool = False) -> dict:
         """Residuals, merit and (with ``jac``) the Newton system at the M instants.
 
         Returns a dict: ``Rs`` (R, n_s, N1) state residual with the invariants
@@ -583,6 +711,8 @@ class _HB:
         self.put_invariants(Rs, Phi)
         out = {"Rs": Rs, "r": r.reshape(R, M, m), "FT": Rm[:, 1].reshape(R, M),
                "Pmin": (Pn[:, 1:].reshape(R, -1).min(axis=1) if asm.nh_all > 1 else np.full(R, np.nan))}
+        if full:
+            out.update(F=F, Rm=Rm, P=Pn, z=z)
         if not need_jac:
             out["phi"] = self.merit(rows, out)
             return out
@@ -601,7 +731,7 @@ class _HB:
                 FD[:, st.fe_elem[i]] = fdd
         r_z = np.broadcast_to(st.rz_const, (RM, m, n_s)).copy()
         if st.nmf:
-            r_z[:, :st.nmf, :] += np.einsum("qk,knl->qnl", FU, st.Su)
+            r_z[:, :st.nmf, :] += (FU @ st.Su.reshape(st.nmech, -1)).reshape(RM, st.nmf, n_s)
         if rows.rscale is None:
             rows.rscale = self.residual_scale(rows, Jy, r_z, M)
         out["phi"] = self.merit(rows, out)
@@ -624,14 +754,35 @@ class _HB:
         if st.zint:
             self._internal_partials(P, fz, z, vrel, d, r_z, h_y, h_z, h_d)
         rhs = np.concatenate([r[:, :, None], r_z, r_d], axis=2)
-        G = _solve_small(Jy, rhs) if m else rhs
-        hyG = np.einsum("qlm,qmc->qlc", h_y, G) if m else np.zeros((RM, n_s, 1 + n_s + nfe))
+        G = (self.tri.solve(Jy, rhs) if self.tri is not None else _solve_small(Jy, rhs)) if m else rhs
+        hyG = self._hy_times(G, h_y, dq_dp, RM)
         h_lin = h - hyG[:, :, 0]
         hz_eff = h_z - hyG[:, :, 1:1 + n_s]
         hd_eff = h_d - hyG[:, :, 1 + n_s:]
         Reff = Rg - _analyse(h_lin.reshape(R, M, n_s).transpose(0, 2, 1), H)
         self.put_invariants(Reff, Phi)
         out.update(Reff=Reff, G=G, J=self.jacobian(rows, H, M, hz_eff, hd_eff, gp))
+        return out
+
+    def _hy_times(self, G, h_y, dq_dp, RM):
+        """``h_y @ G`` using the structure of ``h_y`` (selections and inertance terms)."""
+        asm, st = self.asm, self.st
+        q = G.shape[2]
+        if st.zint:
+            return np.einsum("qlm,qmc->qlc", h_y, G)
+        out = np.zeros((RM, st.n_s, q))
+        if st.m == 0:
+            return out
+        out[:, asm.zu, :] = G[:, asm.iv, :]
+        out[:, asm.zs, :] = G[:, asm.iqc, :]
+        for k in range(st.ni):
+            pa, pb = st.ine_p[k]
+            acc = np.zeros((RM, q))
+            if pa is not None:
+                acc += G[:, pa, :]
+            if pb is not None:
+                acc -= G[:, pb, :]
+            out[:, asm.zq[k], :] = np.asarray(dq_dp[k])[..., None] * acc if np.ndim(dq_dp[k]) else dq_dp[k] * acc
         return out
 
     def _internal_partials(self, P, fz, z, vrel, d, r_z, h_y, h_z, h_d):
@@ -666,6 +817,33 @@ class _HB:
                     h_y[:, idx, asm.iv[col - 2]] += sg * dv
             if di is not None and i in st.fe_elem:
                 h_d[:, idx, st.fe_elem[i]] += _fd_vec(lambda t: rhs(u[:, k], vrel[:, k], t, zi), di)
+
+    def algebraic(self, rows: _Rows, Z: np.ndarray, Y0: np.ndarray, H: int, tol: float = 1e-13,
+                  maxiter: int = 30) -> np.ndarray:
+        """Solve the algebraic equations at the M instants of Y0 (R, M, m) for given states Z."""
+        asm, st = self.asm, self.st
+        R, M = rows.R, Y0.shape[1]
+        if st.m == 0:
+            return Y0.copy()
+        P = rows.flat(M)
+        z = _synth(Z, M).transpose(0, 2, 1).reshape(R * M, st.n_s)
+        xs, vs = self.excitation(rows, M)
+        d = {}
+        if st.nf:
+            dsm = self.frac_inputs(rows, Z, H, M)
+            d = {i: dsm[:, f, :].reshape(-1) for f, i in enumerate(st.frac)}
+        fz = asm.frozen(P, z, xs.reshape(-1), vs.reshape(-1), d)
+        y = Y0.reshape(R * M, st.m).copy()
+        ysc = np.repeat(rows.yscale, M, axis=0)
+        for _ in range(maxiter):
+            r, J, _, _ = asm.evaluate(P, fz, y)
+            rhs = r[:, :, None]
+            dy = (self.tri.solve(J, rhs) if self.tri is not None else _solve_small(J, rhs))[:, :, 0]
+            y = y - dy
+            if not np.all(np.abs(dy) <= tol * np.maximum(np.abs(y), ysc)):
+                continue
+            break
+        return y.reshape(R, M, st.m)
 
     # ---------------------------------------------------------------- invariants
     def invariant_values(self, rows: _Rows, zt, gt, xs) -> list:
@@ -756,10 +934,9 @@ class _HB:
         R = rows.R
         if st.m == 0:
             return np.ones((R, 0))
-        Jy = np.abs(Jy).reshape(R, M, st.m, st.m)
-        rz = np.abs(r_z).reshape(R, M, st.m, st.n_s)
-        sc = np.einsum("rjic,rc->rji", Jy, rows.yscale) + np.einsum("rjil,rl->rji", rz, rows.zscale)
-        sc = sc.max(axis=1)
+        Jy = np.abs(Jy).reshape(R, M, st.m, st.m).max(axis=1)
+        rz = np.abs(r_z).reshape(R, M, st.m, st.n_s).max(axis=1)
+        sc = np.einsum("ric,rc->ri", Jy, rows.yscale) + np.einsum("ril,rl->ri", rz, rows.zscale)
         return np.maximum(sc, 1e-300 + 1e-12 * sc.max(axis=1, keepdims=True))
 
     # ---------------------------------------------------------------- Newton
@@ -816,6 +993,7 @@ class _HB:
         prev = np.full(R, np.inf)
         active = np.arange(R)
         sub = rows
+        self.update_scales(rows, Z, Y)
         ev = self.evaluate(sub, Z, Y, H, jac=True)
         for _ in range(maxit):
             if not len(active):
@@ -829,42 +1007,62 @@ class _HB:
             dZ = np.where(good[:, None, None], dZ, 0.0)
             dY = np.where(good[:, None, None], dY, 0.0)
             phi0 = ev["phi"]
-            evt = self.evaluate(sub, Za + dZ, Ya + dY, H, jac=True)
-            acc = good & ((evt["phi"] <= (1.0 - 1e-4) * phi0) | (step < 10 * tol) | (evt["phi"] < 1e-28))
+            n = len(active)
+            # trial at the full step: rows about to converge need no Jacobian there
+            small = good & (step * step * 1e3 < tol)
+            big = np.flatnonzero(good & ~small)
+            phi_t = np.full(n, np.inf)
+            FT_t = np.full((n, M), np.nan)
+            pm_t = np.full(n, np.nan)
+            evj = None
+            for sel, jj in ((np.flatnonzero(small), False), (big, True)):
+                if not len(sel):
+                    continue
+                sr = sub if len(sel) == n else sub.take(sel)
+                e = self.evaluate(sr, Za[sel] + dZ[sel], Ya[sel] + dY[sel], H, jac=jj)
+                phi_t[sel], FT_t[sel], pm_t[sel] = e["phi"], e["FT"], e["Pmin"]
+                if jj:
+                    evj = e
+            acc = good & ((phi_t <= (1.0 - 1e-4) * phi0) | (step < 10 * tol) | (phi_t < 1e-28))
             lam = np.where(acc, 1.0, 0.0)
-            phi_new = np.where(acc, evt["phi"], phi0)
+            phi_new = np.where(acc, phi_t, phi0)
             back = np.flatnonzero(good & ~acc)
             if len(back):
                 lam_b, phi_b = self.backtrack(sub.take(back), Za[back], Ya[back], dZ[back], dY[back], H,
-                                              phi0[back], evt["phi"][back])
+                                              phi0[back], phi_t[back])
                 lam[back], phi_new[back] = lam_b, phi_b
             Z[active] = Za + lam[:, None, None] * dZ
             Y[active] = Ya + lam[:, None, None] * dY
             its[active] += 1
             res[active] = np.sqrt(phi_new)
-            if _DEBUG is not None:
-                _DEBUG.append((H, M, active.copy(), step.copy(), lam.copy(), phi_new.copy()))
             pa = prev[active]
-            theta = np.where((lam == 1.0) & np.isfinite(pa), step / np.where(pa > 0, pa, 1.0), np.inf)
-            est = np.where(theta < 0.5, step * theta / (1.0 - theta), np.inf)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                theta = np.where((lam == 1.0) & np.isfinite(pa) & (pa > 0), step / pa, np.inf)
+                est = np.where(theta < 0.5, step * theta / (1.0 - theta), np.inf)
             prev[active] = np.where(lam == 1.0, step, np.inf)
-            done = good & (lam == 1.0) & ((step < tol) | (est < tol))
+            done = acc & (small | (est < tol))
             for q in np.flatnonzero(~good):
                 reason[active[q]] = "singular or non-finite Newton system"
             fin = np.flatnonzero(done)
             ok[active[fin]] = True
-            FT[active[fin]] = evt["FT"][fin]
-            pmin[active[fin]] = evt["Pmin"][fin]
+            FT[active[fin]] = FT_t[fin]
+            pmin[active[fin]] = pm_t[fin]
             keep = np.flatnonzero(~done & good)
-            if len(keep) < len(active):
+            if not len(keep):
+                active = active[keep]
+                break
+            # scales grow with states the linear start did not see (internal element states)
+            self.update_scales(sub, Z[active], Y[active], into=(rows, active))
+            # Jacobian at the new point: reuse the trial evaluation where the full step was taken
+            reuse = np.isin(keep, big) & acc[keep]
+            if np.all(reuse):
+                pos = np.searchsorted(big, keep)
+                ev = _ev_take(evj, pos, M) if len(pos) < len(big) else evj
                 active = active[keep]
                 sub = rows.take(active)
-                sub.rscale = rows.rscale[active]
-            if not len(active):
-                break
-            if len(back) == 0:
-                ev = _ev_take(evt, keep, M) if len(keep) < len(lam) else evt
             else:
+                active = active[keep]
+                sub = rows.take(active)
                 ev = self.evaluate(sub, Z[active], Y[active], H, jac=True)
         for q in active:
             if not reason[q]:
@@ -896,6 +1094,25 @@ class _HB:
         stuck = best_lam == 0.0
         best_lam[stuck] = lam[stuck]
         return best_lam, np.where(stuck, phi0, best_phi)
+
+    @staticmethod
+    def update_scales(rows: _Rows, Z: np.ndarray, Y: np.ndarray, into=None) -> None:
+        """Raise the variable scales to 1e-3 of the oscillation amplitudes of the iterate.
+
+        Keeps step and residual tests meaningful for variables whose linear
+        response is zero (internal element states, symmetric variables).
+        """
+        H = (Z.shape[-1] - 1) // 2
+        za = np.sqrt(np.sum(Z[:, :, 1:] ** 2, axis=2)) if H else np.zeros(Z.shape[:2])
+        zs = np.maximum(rows.zscale, 1e-3 * za)
+        ya = 0.5 * (Y.max(axis=1) - Y.min(axis=1)) if Y.size else np.zeros((Y.shape[0], Y.shape[2]))
+        ys = np.maximum(rows.yscale, 1e-3 * ya)
+        grow = zs / rows.zscale
+        rows.gscale = rows.gscale * grow
+        rows.zscale, rows.yscale = zs, ys
+        if into is not None:
+            parent, idx = into
+            parent.zscale[idx], parent.yscale[idx], parent.gscale[idx] = zs, ys, rows.gscale
 
     # ---------------------------------------------------------------- start
     def linear_start(self, rows: _Rows, H: int, M: int):
@@ -1030,13 +1247,26 @@ def solve_hb(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSetti
         ``K`` [N/m] (NaN where not converged), ``converged``, per-row
         ``diagnostics``, ``settings`` and, on request, ``traces``.
     """
-    t_start = time.perf_counter()
     st_ = settings or HBSettings()
+    with _blas_threads(st_.blas_threads):
+        return _solve(asm, prep, freq_hz, amp_pp_m, st_, progress)
+
+
+def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, st_: HBSettings, progress) -> HBResult:
+    """:func:`solve_hb` with the settings resolved."""
+    t_start = time.perf_counter()
     B = prep.B
     freq = np.broadcast_to(np.asarray(freq_hz, dtype=float), (B,)).copy()
     amp = np.broadcast_to(np.asarray(amp_pp_m, dtype=float), (B,)).copy()
     hb = _HB(asm, st_)
     S = hb.st
+    if S.m:
+        try:
+            plan = asm.block_plan(prep)
+        except Exception:  # noqa: BLE001 - the plan is an optimisation only
+            plan = None
+        if plan is not None and plan.levels:
+            hb.tri = _TriSolve(plan, S.m)
     H0 = max(1, int(st_.harmonics))
     Hmax = max(H0, int(st_.max_harmonics))
     M0 = max(int(st_.samples_per_harmonic) * H0, 2 * H0 + 2)
@@ -1065,7 +1295,10 @@ def solve_hb(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSetti
 
     lvH = np.full(B, H0)
     lvM = np.full(B, M0)
-    kind = np.array(["start"] * B, dtype=object)
+    first = np.ones(B, dtype=bool)
+    mres = np.zeros(B, dtype=bool)
+    hres = np.zeros(B, dtype=bool)
+    kind = np.array([""] * B, dtype=object)
     finished = np.zeros(B, dtype=bool)
     while not np.all(finished):
         pend = np.flatnonzero(~finished)
@@ -1076,7 +1309,7 @@ def solve_hb(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSetti
             Y = np.stack([Yr[b] for b in g])
             Z, Y, ok, its, res, why, FT, pm = hb.newton(rows, Z, Y, H, st_.max_iterations)
             iters[g] += its
-            if st_.continuation and np.any(kind[g] == "start") and np.any(ok) and not np.all(ok):
+            if st_.continuation and np.all(first[g]) and np.any(ok) and not np.all(ok):
                 Z, Y, ok, its2, res, why, FT, pm = _continuation(hb, rows, Z, Y, ok, res, why, FT, pm, H, freq[g])
                 iters[g] += its2
             K, rt = _stiffness(np.where(ok[:, None], FT, 0.0), rows.amp)
@@ -1090,16 +1323,26 @@ def solve_hb(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSetti
                 ratio[b], pmin[b] = rt[q], pm[q]
                 dk = np.abs(K[q] - K_last[b]) / max(abs(K[q]), 1e-300)
                 K_last[b] = K[q]
-                if kind[b] != "start":
+                if not first[b]:
                     kchange[b] = dk
-                nxt = _next_level(kind[b], dk, st_.k_tol)
+                    if kind[b] == "M":
+                        mres[b] = dk < st_.k_tol
+                    else:
+                        hres[b] = dk < st_.k_tol
+                first[b] = False
+                nxt = _next_level(mres[b], hres[b], H, M)
                 if nxt == "done":
                     K_out[b], conv[b], finished[b] = K[q], True, True
                     final[b] = (Z[q], Y[q])
                     continue
-                H2, M2 = (H, 2 * M) if nxt == "M" else (2 * H, max(M, 2 * (2 * H) + 2))
+                if nxt == "H":
+                    H2, M2 = 2 * H, M
+                    while M2 < max(int(st_.samples_per_harmonic) * H2, 2 * H2 + 2):
+                        M2 *= 2
+                else:
+                    H2, M2 = H, 2 * M
                 if H2 > Hmax or M2 > Mmax:
-                    what = "max_samples" if nxt == "M" else "max_harmonics"
+                    what = "max_harmonics" if H2 > Hmax else "max_samples"
                     reason[b] = (f"K not resolved to k_tol = {st_.k_tol:g} within {what} "
                                  f"(H = {H}, M = {M}, last relative change {dk:.2g})")
                     finished[b] = True
@@ -1120,16 +1363,27 @@ def solve_hb(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSetti
     return HBResult(K_out, conv, diagnostics, sdict, traces)
 
 
-def _next_level(kind: str, dk: float, tol: float) -> str:
-    """Refinement after a solve: ``"M"`` (double the instants), ``"H"`` (double H) or ``"done"``.
+#: default instants per period of the traces
+_TRACE_POINTS = 256
 
-    Instants are doubled until ``K`` settles, then harmonics until it settles.
+#: instants per harmonic from which the harmonic check is made even if M has not settled
+_H_CHECK_RATIO = 32
+
+
+def _next_level(mres: bool, hres: bool, H: int, M: int) -> str:
+    """Next refinement: ``"M"`` (double the instants), ``"H"`` (double H) or ``"done"``.
+
+    ``mres``/``hres``: whether the last refinement of M / of H changed ``K``
+    by less than ``k_tol``. Instants are doubled first (the quadrature error
+    of sharp element laws dominates); the harmonic check is made once M has
+    settled or is large enough (``M >= 32 H``) for the harmonic change not to
+    be masked by aliasing; the row is done when both have settled.
     """
-    if kind == "start":
+    if not mres and (hres or M < _H_CHECK_RATIO * H):
         return "M"
-    if kind == "M":
-        return "H" if dk < tol else "M"
-    return "done" if dk < tol else "H"
+    if not hres:
+        return "H"
+    return "done"
 
 
 def _group_keys(rows: _Rows) -> np.ndarray:
@@ -1188,39 +1442,50 @@ def _continuation(hb: _HB, rows: _Rows, Z, Y, ok, res, why, FT, pm, H, freq):
 
 
 def _traces(hb: _HB, rows_all: _Rows, final: dict, freq, st_: HBSettings) -> dict:
-    """Periodic traces of every converged row at a common number of instants."""
+    """Periodic traces of every converged row at N instants (NaN rows elsewhere).
+
+    A row whose solution has a multiple of N instants gives its own
+    converged values at every (M/N)-th instant; other rows solve the
+    algebraic equations at the N instants for their converged states.
+    """
     asm, S = hb.asm, hb.st
     els = S.els
     B = rows_all.R
-    N = int(st_.trace_points or max((y.shape[0] for _, y in final.values()), default=64))
+    N = int(st_.trace_points or _TRACE_POINTS)
     names = (["t", "x", "F_T"] + [f"force[{els[i].name}]" for i in asm.mech + asm.tr]
              + [f"p[{n}]" for n in asm.hyd_free] + list(asm.state_names))
     tr = {n: np.full((B, N), np.nan) for n in names}
-    for b in sorted(final):
-        Zb, Yb = final[b]
-        rows = rows_all.take(np.array([b]))
-        H = (Zb.shape[-1] - 1) // 2
-        zt = _synth(Zb[None], N)[0].T                            # (N, n_s)
-        xs, vs = hb.excitation(rows, N)
-        d = {}
-        if S.nf:
-            dsm = hb.frac_inputs(rows, Zb[None], H, N)[0]
-            d = {i: dsm[f] for f, i in enumerate(S.frac)}
-        P = rows.prep.take(np.zeros(N, dtype=int))
-        y0 = _resample(Yb[None], N)[0] if S.m else np.zeros((N, 0))
-        y, _, (F, Rm) = asm.solve(P, zt, xs[0], vs[0], d, y0, tol=1e-12, forces=True)
-        Pn = asm.pressures(y)
-        tr["t"][b] = np.arange(N) / (freq[b] * N)
-        tr["x"][b] = xs[0]
-        tr["F_T"][b] = Rm[:, 1]
+    groups: dict = {}
+    for b, (Zb, Yb) in final.items():
+        groups.setdefault((Zb.shape[-1], Yb.shape[0]), []).append(b)
+    for (N1, M), bs in groups.items():
+        bs = np.array(sorted(bs))
+        H = (N1 - 1) // 2
+        rows = rows_all.take(bs)
+        Z = np.stack([final[b][0] for b in bs])
+        Y = np.stack([final[b][1] for b in bs])
+        if M % N == 0:
+            Yn = Y[:, ::M // N]
+        else:
+            Yn = hb.algebraic(rows, Z, _resample(Y, N), H)
+        ev = hb.evaluate(rows, Z, Yn, H, jac=False, full=True)
+        n = len(bs)
+        F = ev["F"].reshape(n, N, -1)
+        Pn = ev["P"].reshape(n, N, -1)
+        zt = ev["z"].reshape(n, N, -1)
+        xs, _ = hb.excitation(rows, N)
+        tr["t"][bs] = np.arange(N)[None, :] / (freq[bs][:, None] * N)
+        tr["x"][bs] = xs
+        tr["F_T"][bs] = ev["FT"]
         for k, i in enumerate(asm.mech):
-            tr[f"force[{els[i].name}]"][b] = F[:, k]
+            tr[f"force[{els[i].name}]"][bs] = F[:, :, k]
         for t, i in enumerate(asm.tr):
-            tr[f"force[{els[i].name}]"][b] = P.areas[:, t] * (Pn[:, asm.tr_ha[t]] - Pn[:, asm.tr_hb[t]])
-        for k, n in enumerate(asm.hyd_free):
-            tr[f"p[{n}]"][b] = Pn[:, 1 + k]
-        for k, n in enumerate(asm.state_names):
-            tr[n][b] = zt[:, k]
+            tr[f"force[{els[i].name}]"][bs] = rows.prep.areas[:, t, None] * (Pn[:, :, asm.tr_ha[t]]
+                                                                             - Pn[:, :, asm.tr_hb[t]])
+        for k, nm in enumerate(asm.hyd_free):
+            tr[f"p[{nm}]"][bs] = Pn[:, :, 1 + k]
+        for k, nm in enumerate(asm.state_names):
+            tr[nm][bs] = zt[:, :, k]
     sign = {}
     for k, i in enumerate(asm.mech):
         if asm.Dm[k, 1]:

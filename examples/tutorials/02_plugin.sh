@@ -22,7 +22,7 @@ python -m pytest -q -p no:cacheprovider "$PLUGIN/tests"
 bushframe validate "$MODEL"
 for model in model_defs/IV-1.yaml "$MODEL"; do
     name=$(basename "$model" .yaml)
-    bushframe run "$model" --method rk4gl --amplitudes 0.1,2.0 --freqs 5,12,30 \
-        --points-per-period 64 --out "$OUT/$name" --no-plot --quiet
+    bushframe run "$model" --method rk4gl --amplitudes 0.1,2.0 --freqs 5,12,20 \
+        --points-per-period 128 --out "$OUT/$name" --no-plot --quiet
 done
 python examples/tutorials/compare_stiffness.py "$OUT/IV-1/stiffness.csv" "$OUT/IV-1-dahl/stiffness.csv"

@@ -1,0 +1,4 @@
+"""``python -m bushframe`` runs the command line."""
+from .cli import main
+
+main()
