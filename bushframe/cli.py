@@ -343,6 +343,8 @@ def run(
                 err.print(f"settings: {settings}")
             err.print(f"chunks: {len(plan.chunks)} ({plan.reason}); memory estimate "
                       f"{_fmt_bytes(plan.peak_bytes)} of {_fmt_bytes(plan.limit_bytes)} allowed")
+        if meth == "rk4gl" and not quiet:
+            _warn_stability(model, amps, fr, settings)
         extra = {"command_settings": {"amplitudes": amplitudes, "freqs": freqs, "n_amplitudes": len(amps),
                                       "n_frequencies": len(fr), "method": meth, "set": list(set_),
                                       "format": fmt, "jobs": plan.jobs, "chunk_rows": chunk_rows,
@@ -382,6 +384,30 @@ def run(
         err.print(f"[yellow]warning:[/] {n_bad} point(s) did not converge: {escape('; '.join(res.reasons()))}",
                   markup=True)
         raise typer.Exit(EXIT_NOT_CONVERGED)
+
+
+def _warn_stability(model, amps, fr, settings) -> None:
+    """Say before a long run which points explicit RK4 cannot integrate well at this N_h."""
+    from .sweep import RK4_REFUSE_AMPLIFICATION, RK4_STABILITY_LIMIT, _rk4_stability, batch_grid  # noqa: PLC0415
+
+    try:
+        amp, freq = batch_grid(amps, fr)
+        asm = model.assembly()
+        prep = asm.prepare(model.parameters.evaluate(amp), len(amp))
+        with np.errstate(all="ignore"):
+            lh, am = _rk4_stability(asm, prep, 1.0 / (freq * int(settings.points_per_period)))
+    except (BushframeError, ArithmeticError, ValueError, np.linalg.LinAlgError):
+        return
+    coarse = am > 1 + 1e-6
+    if np.any(coarse):
+        worst = int(np.nanargmax(lh))
+        need = int(np.ceil(settings.points_per_period * lh[worst] / (0.9 * RK4_STABILITY_LIMIT)))
+        refused = int(np.sum(am > RK4_REFUSE_AMPLIFICATION))
+        err.print(f"[yellow]warning:[/] {int(coarse.sum())} of {len(lh)} points have a time step beyond the RK4 "
+                  f"stability limit of the linearised network at --points-per-period {settings.points_per_period} "
+                  f"(worst at {freq[worst]:g} Hz)"
+                  + (f"; {refused} of them will be reported as not converged" if refused else "")
+                  + f"; use --points-per-period {need} or more", markup=True)
 
 
 def _report_warnings(res, quiet: bool, verbose: bool) -> None:
@@ -468,7 +494,11 @@ def validate(
         asm = m.assembly()
         prep = asm.prepare(m.parameters.evaluate(np.array([1e-3])), 1)
         asm.rest_unknowns(prep)
-        K = asm.stiffness(asm.prepare(m.parameters.evaluate(np.full(2, 1e-3)), 2), 2j * np.pi * np.array([1.0, 50.0]))
+        try:
+            K = asm.stiffness(asm.prepare(m.parameters.evaluate(np.full(2, 1e-3)), 2),
+                              2j * np.pi * np.array([1.0, 50.0]))
+        except np.linalg.LinAlgError:
+            K = np.array([np.nan])
         if not np.all(np.isfinite(K)):
             raise InputError("the linearised network is singular: its transfer function is not finite",
                              file=str(model_file), hint="check the node names and that every chamber has a wall, "

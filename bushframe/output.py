@@ -13,6 +13,7 @@ the same folder removes them.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
@@ -20,6 +21,7 @@ import json
 import math
 import os
 import platform
+import signal
 import sys
 import tempfile
 import time
@@ -77,6 +79,26 @@ def atomic_write(path: str | Path, data: str | bytes) -> None:
             raise InputError(f"cannot write output: {exc.strerror or exc}", file=str(path),
                              hint="check the free space and permissions of the output folder") from None
         raise
+
+
+@contextlib.contextmanager
+def signals_deferred():
+    """Hold SIGINT/SIGTERM while a set of files that belong together is written.
+
+    A Ctrl-C that arrives meanwhile takes effect right after, so a table and
+    its run record are always both old or both new. No-op off the main
+    thread or where signal masks are not available.
+    """
+    sigs = {signal.SIGINT, signal.SIGTERM}
+    try:
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
+    except (AttributeError, ValueError, OSError):
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _num(x: float, fmt: str) -> str:
@@ -241,10 +263,13 @@ def write_partial(res: SweepResult, model, out_dir: str | Path, *, fmt: str = "c
     """
     out = Path(out_dir)
     paths = {"table": out / _table_name(fmt, True), "json": out / "run.partial.json"}
-    atomic_write(paths["table"], _table_text(res, fmt))
+    table = _table_text(res, fmt)
     rec = run_record(res, model, extra)
-    rec["outputs"] = {paths["table"].name: _sha256(paths["table"])}
-    atomic_write(paths["json"], json.dumps(rec, indent=1, allow_nan=False) + "\n")
+    rec["outputs"] = {paths["table"].name: hashlib.sha256(table.encode("utf-8")).hexdigest()}
+    text = json.dumps(rec, indent=1, allow_nan=False) + "\n"
+    with signals_deferred():
+        atomic_write(paths["table"], table)
+        atomic_write(paths["json"], text)
     return paths
 
 
@@ -259,15 +284,21 @@ def write_results(res: SweepResult, model, out_dir: str | Path, *, data=None, pl
     out = Path(out_dir)
     table = out / _table_name(fmt, False)
     paths = {fmt: table, "json": out / "run.json"}
-    atomic_write(table, _table_text(res, fmt))
+    text = _table_text(res, fmt)
     rec = run_record(res, model, extra)
-    rec["outputs"] = {table.name: _sha256(table)}
+    rec["outputs"] = {table.name: hashlib.sha256(text.encode("utf-8")).hexdigest()}
+    png = None
     if plot:
         from .plotting import stiffness_figure_png  # noqa: PLC0415 (matplotlib is slow to import)
         paths["png"] = out / "stiffness.png"
-        atomic_write(paths["png"], stiffness_figure_png(res, data=data))
-        rec["outputs"]["stiffness.png"] = _sha256(paths["png"])
-    atomic_write(paths["json"], json.dumps(rec, indent=1, allow_nan=False) + "\n")
-    if res.complete:
-        clear_partial(out)
+        png = stiffness_figure_png(res, data=data)
+        rec["outputs"]["stiffness.png"] = hashlib.sha256(png).hexdigest()
+    record = json.dumps(rec, indent=1, allow_nan=False) + "\n"
+    with signals_deferred():
+        atomic_write(table, text)
+        if png is not None:
+            atomic_write(paths["png"], png)
+        atomic_write(paths["json"], record)
+        if res.complete:
+            clear_partial(out)
     return paths

@@ -38,7 +38,8 @@ from .solvers.rk4gl import RK4GLSettings, solve_rk4gl
 
 __all__ = ["SweepResult", "SweepInterrupted", "SweepMemoryError", "ChunkPlan", "run", "batch_grid",
            "METHODS", "estimate_memory", "plan_chunks", "check_settings", "default_settings",
-           "VAPOUR_PRESSURE_PA", "MAX_ROWS", "available_memory"]
+           "VAPOUR_PRESSURE_PA", "MAX_ROWS", "available_memory", "rk4_stability", "RK4_STABILITY_LIMIT",
+           "RK4_REFUSE_AMPLIFICATION"]
 
 METHODS = ("tf", "rk4gl", "hb")
 
@@ -422,12 +423,23 @@ def _friction_stats(model: Model, prep, traces: dict | None, B: int) -> dict[str
     return out
 
 
-#: |lambda h| beyond which classical RK4 is unstable (the real-axis end of its stability region).
+#: |lambda h| where classical RK4 stops being stable on the negative real axis.
 RK4_STABILITY_LIMIT = 2.78
 
+#: Per-step amplification |R(lambda h)| of the linearised network above which a point is refused:
+#: a solution that still "converges" then owes its bound to a nonlinearity, not to the physics.
+RK4_REFUSE_AMPLIFICATION = 10.0
 
-def _rk4_stability(asm, prep, h: np.ndarray) -> np.ndarray:
-    """Largest ``|lambda| h`` per row: eigenvalues of the state equations linearised at rest.
+
+def _rk4_amplification(z: np.ndarray) -> np.ndarray:
+    """|R(z)| of classical RK4, ``R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24``."""
+    return np.abs(1 + z * (1 + z * (0.5 + z * (1 / 6 + z / 24))))
+
+
+def _rk4_stability(asm, prep, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row: largest ``|lambda| h`` and largest RK4 amplification ``|R(lambda h)|``.
+
+    ``lambda`` are the eigenvalues of the state equations linearised at rest.
 
     The algebraic unknowns are eliminated by the assembler's own solve; a
     fractional element contributes its instantaneous GL term ``h^-alpha u``
@@ -436,7 +448,7 @@ def _rk4_stability(asm, prep, h: np.ndarray) -> np.ndarray:
     """
     B, n = prep.B, asm.n_states
     if n == 0:
-        return np.zeros(B)
+        return np.zeros(B), np.ones(B)
     z0 = asm.rest_state(prep)
     y0 = asm.rest_unknowns(prep)
     zero = np.zeros(B)
@@ -458,16 +470,40 @@ def _rk4_stability(asm, prep, h: np.ndarray) -> np.ndarray:
         zp[:, k] += e
         J[:, :, k] = (f(zp) - f0) / e[:, None]
     ok = np.all(np.isfinite(J.reshape(B, -1)), axis=1)
-    out = np.full(B, np.nan)
+    lam_h = np.full(B, np.nan)
+    amp = np.full(B, np.nan)
     if np.any(ok):
-        out[ok] = np.max(np.abs(np.linalg.eigvals(J[ok])), axis=1) * h[ok]
-    return out
+        z = np.linalg.eigvals(J[ok]) * h[ok, None]
+        lam_h[ok] = np.max(np.abs(z), axis=1)
+        amp[ok] = np.max(_rk4_amplification(z), axis=1)
+    return lam_h, amp
+
+
+def rk4_stability(model: Model, amplitudes_m, freqs_hz, settings: RK4GLSettings) -> np.ndarray:
+    """RK4 amplification ``|R(lambda h)|`` of every grid row (amplitude-major), linearised at rest.
+
+    Above 1 the step is beyond the stability limit of the linearised network
+    (the point gets a warning); above :data:`RK4_REFUSE_AMPLIFICATION` it will
+    be reported as not converged.
+    """
+    amp, freq = batch_grid(amplitudes_m, freqs_hz)
+    asm = model.assembly()
+    prep = asm.prepare(model.parameters.evaluate(amp), len(amp))
+    with np.errstate(all="ignore"):
+        return _rk4_stability(asm, prep, 1.0 / (freq * int(settings.points_per_period)))[1]
 
 
 def _tf_chunk(asm, prep, freq):
     B = len(freq)
-    K = asm.stiffness(prep, 2j * np.pi * freq)
-    K = np.asarray(K, dtype=complex)
+    try:
+        K = np.asarray(asm.stiffness(prep, 2j * np.pi * freq), dtype=complex)
+    except np.linalg.LinAlgError:  # an exactly singular row fails the whole batched solve: find it
+        K = np.full(B, np.nan + 0j)
+        for r in range(B):
+            try:
+                K[r] = asm.stiffness(prep.take(np.array([r])), 2j * np.pi * freq[r:r + 1])[0]
+            except np.linalg.LinAlgError:
+                pass
     finite = np.isfinite(K)
     reason = np.array(["" if c else "singular linear system (non-finite K)" for c in finite], dtype=object)
     # numerically singular (but finite) solves would be silent wrong numbers: check the conditioning
@@ -503,11 +539,12 @@ def _solve_chunk(model: Model, method: str, settings, amp, freq, progress=None):
             return _tf_chunk(asm, prep, freq)
         if method == "rk4gl":
             try:
-                stab = _rk4_stability(asm, prep, 1.0 / (np.asarray(freq, dtype=float) * int(settings.points_per_period)))
+                stab, ampl = _rk4_stability(asm, prep, 1.0 / (np.asarray(freq, dtype=float)
+                                                              * int(settings.points_per_period)))
             except (BushframeError, KeyboardInterrupt, MemoryError):
                 raise
             except Exception:  # noqa: BLE001 - the estimate is advisory
-                stab = np.full(B, np.nan)
+                stab = ampl = np.full(B, np.nan)
             try:
                 res = solve_rk4gl(asm, prep, freq, amp, st, progress=progress)
             except (BushframeError, KeyboardInterrupt, MemoryError):
@@ -518,6 +555,7 @@ def _solve_chunk(model: Model, method: str, settings, amp, freq, progress=None):
                 st = settings
                 res = solve_rk4gl(asm, prep, freq, amp, st, progress=progress)
             diag = {"periods": np.asarray(res.periods), "change": np.asarray(res.change), "rk4_lambda_h": stab,
+                    "rk4_amplification": ampl,
                     "min_pressure_pa": np.asarray(res.min_pressure),
                     "reason": np.array(res.reason, dtype=object)}
             if res.harmonics is not None:
@@ -712,6 +750,11 @@ def _stop_pool(ex) -> None:
 # the sweep
 # ---------------------------------------------------------------------------
 
+def _n_h_needed(settings, lam_h: float) -> int:
+    """Steps per period that bring |lambda h| to 90 % of the RK4 real-axis limit."""
+    return int(np.ceil(int(settings.points_per_period) * lam_h / (0.9 * RK4_STABILITY_LIMIT)))
+
+
 def _postprocess(model: Model, method: str, settings, K, conv, diag, periods, vapour_pa: float):
     """Consistency of K/converged and the per-point physical warnings."""
     n = len(K)
@@ -723,17 +766,17 @@ def _postprocess(model: Model, method: str, settings, K, conv, diag, periods, va
         reason[r] = reason[r] or "non-finite stiffness"
     conv = conv & ~bad
     lh = diag.get("rk4_lambda_h")
-    if method == "rk4gl" and lh is not None:
-        lh = np.asarray(lh, dtype=float)
-        for r in np.flatnonzero(lh > RK4_STABILITY_LIMIT):
-            n_need = int(np.ceil(int(settings.points_per_period) * lh[r] / (0.9 * RK4_STABILITY_LIMIT)))
-            why = (f"time step beyond the RK4 stability limit: |lambda h| = {lh[r]:.3g} > {RK4_STABILITY_LIMIT} for "
-                   f"the fastest mode of the linearised network; use --points-per-period {n_need} or more")
-            if conv[r]:
-                reason[r] = why
-            elif not reason[r] or reason[r].startswith("diverged"):
-                reason[r] = why + (f" ({reason[r]})" if reason[r] else "")
-        conv = conv & ~(lh > RK4_STABILITY_LIMIT)
+    am = diag.get("rk4_amplification")
+    refuse = np.zeros(n, dtype=bool)
+    if method == "rk4gl" and lh is not None and am is not None:
+        lh, am = np.asarray(lh, dtype=float), np.asarray(am, dtype=float)
+        refuse = am > RK4_REFUSE_AMPLIFICATION
+        for r in np.flatnonzero(refuse):
+            why = (f"time step beyond the RK4 stability limit: the fastest mode of the linearised network grows "
+                   f"{am[r]:.3g}x per step (|lambda h| = {lh[r]:.3g}); use --points-per-period "
+                   f"{_n_h_needed(settings, lh[r])} or more")
+            reason[r] = why + (f" ({reason[r]})" if reason[r] else "")
+        conv = conv & ~refuse
     K = np.where(conv, K, np.nan + 0j)
     warns = np.empty(n, dtype=object)
     for i in range(n):
@@ -750,6 +793,11 @@ def _postprocess(model: Model, method: str, settings, K, conv, diag, periods, va
             for i in np.flatnonzero(conv & (val < _SLIDE_THRESHOLD)):
                 warns[i].append(f"friction never slides: element {name!r} keeps |sigma v| <= {val[i]:.3g} < 1 "
                                 "over the period (it acts as a viscous damper mu*sigma)")
+    if method == "rk4gl" and am is not None:
+        for i in np.flatnonzero(conv & (np.asarray(am, dtype=float) > 1 + 1e-6)):
+            warns[i].append(f"coarse time step: the fastest mode of the linearised network is beyond the RK4 "
+                            f"stability limit (|R(lambda h)| = {am[i]:.3g} > 1, |lambda h| = {lh[i]:.3g}); the result "
+                            f"may be inaccurate, check with --points-per-period {_n_h_needed(settings, lh[i])}")
     if method == "rk4gl" and periods is not None:
         maxp = int(settings.max_periods)
         for i in np.flatnonzero(conv & (np.asarray(periods) >= maxp)):

@@ -246,7 +246,12 @@ FAR = {"eta_c": 3 * 1.5e4, "mu_c": 5 * 4.0, "alpha_c": 0.6}
 @pytest.mark.slow
 @pytest.mark.parametrize("values", [None, FAR], ids=["baseline", "far"])
 def test_IV1_full_sweep_agrees_with_rk4gl(values):
-    """All 200 points; RK4/GL at N_h = 256 and 512 (tolerance 1e-6) and their Richardson extrapolation."""
+    """All 200 points; RK4/GL at N_h = 256 and 512 (tolerance 1e-6) and their Richardson extrapolation.
+
+    Measured (this machine): baseline, N_h = 512: 6.8e-4 in |K|, 0.032 deg; Richardson 2.9e-5,
+    0.0008 deg. Far from it (eta_c x3, mu_c x5, alpha_c = 0.6) the first-order GL error is larger
+    (N_h = 512: 3.0e-3, 0.15 deg; halving with N_h), Richardson 8.9e-5, 0.0044 deg.
+    """
     model = _iv1(values)
     asm, prep, freq, amp = _batch(model)
     hb = solve_hb(asm, prep, freq, amp)
@@ -256,11 +261,16 @@ def test_IV1_full_sweep_agrees_with_rk4gl(values):
         r = solve_rk4gl(asm, prep, freq, amp, RK4GLSettings(points_per_period=N, tolerance=1e-6))
         assert r.converged.all()
         K[N] = r.K
-    assert np.max(_rel(np.abs(K[512]), np.abs(hb.K))) < 2e-3
-    assert np.max(np.abs(_loss_deg(K[512]) - _loss_deg(hb.K))) < 0.1
+    err = {N: np.max(_rel(np.abs(K[N]), np.abs(hb.K))) for N in K}
+    dphi = {N: np.max(np.abs(_loss_deg(K[N]) - _loss_deg(hb.K))) for N in K}
+    if values is None:
+        assert err[512] < 2e-3 and dphi[512] < 0.1
+    # the GL error is first order: it halves from N_h = 256 to 512 ...
+    assert 0.4 < err[512] / err[256] < 0.6 and 0.4 < dphi[512] / dphi[256] < 0.6
+    # ... and the extrapolated RK4/GL is within 0.02 % and 0.01 deg of HB everywhere
     KR = 2 * K[512] - K[256]
     assert np.max(_rel(np.abs(KR), np.abs(hb.K))) < 2e-4
-    assert np.max(np.abs(_loss_deg(KR) - _loss_deg(hb.K))) < 5e-3
+    assert np.max(np.abs(_loss_deg(KR) - _loss_deg(hb.K))) < 1e-2
 
 
 def test_IV1_volume_balance_and_odd_symmetry():

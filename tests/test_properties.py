@@ -9,8 +9,8 @@
   :class:`~bushframe.errors.BushframeError`.
 
 Budget (``max_examples``, all ``derandomize=True`` so CI is reproducible):
-networks 40 (HB) + 6 (RK4/GL), model-file mutations 300 (API) + 60 (CLI),
-data-file mutations 250. Total about a minute on the 2-core CI machine.
+networks 60 (HB) + 12 (RK4/GL), model-file mutations 500 (API) + 80 (CLI),
+data-file mutations 400. Total about 40 s on the 2-core CI machine.
 """
 from __future__ import annotations
 
@@ -142,7 +142,7 @@ def _k_gl(m: Model, freqs, amp, n_h: int) -> np.ndarray:
     return asm.stiffness(prep, 2j * np.pi * np.asarray(freqs))
 
 
-@settings(max_examples=40, **FAST)
+@settings(max_examples=60, **FAST)
 @given(net=networks(), f1=st.floats(1.0, 15.0), f2=st.floats(15.0, 60.0))
 def test_random_network_assembles_is_passive_and_hb_matches_tf(net, f1, f2):
     text, _ = net
@@ -167,14 +167,15 @@ def test_random_network_assembles_is_passive_and_hb_matches_tf(net, f1, f2):
 N_H = 32
 
 
-@settings(max_examples=10, **FAST)
+@settings(max_examples=12, **FAST)
 @given(net=networks(), f=st.floats(2.0, 40.0))
 def test_random_network_rk4gl_matches_transfer_function(net, f):
     """RK4/GL at N_h = 32 against the transfer function, with a tolerance from the GL error.
 
-    A point whose step is beyond the RK4 stability limit of the linearised
-    network (``|lambda h| > 2.78``) must instead be reported as not converged
-    with that reason. GL is first order: on ``exp(i w t)`` it gives ``h^-a (1 - e^{-i w h})^a
+    A point whose step is far beyond the RK4 stability limit of the
+    linearised network (amplification ``|R(lambda h)| > 10`` per step) must
+    instead be reported as not converged with that reason, one just beyond it
+    must carry a warning. GL is first order: on ``exp(i w t)`` it gives ``h^-a (1 - e^{-i w h})^a
     = (i w)^a (1 - i a w h / 2 + O(h^2))``, a relative error of about
     ``a pi / N_h`` in each fractional impedance (0.028 for a = 0.9, N_h = 32),
     so ``|K / K_tf - 1| <= pi a_max / N_h``. Replacing ``(i w)^a`` by the GL
@@ -184,9 +185,14 @@ def test_random_network_rk4gl_matches_transfer_function(net, f):
     text, a_max = net
     m = _model(text)
     r = run(m, [1e-9], [f], "rk4gl", RK4GLSettings(points_per_period=N_H, tolerance=1e-6, max_periods=800))
-    if r.diagnostics["rk4_lambda_h"][0] > 2.78:
+    amplification = r.diagnostics["rk4_amplification"][0]
+    if amplification > 10:
         # explicit RK4 cannot take this step (a stiff chamber or wall): the point must be refused, not guessed
         assert not r.converged[0] and "stability limit" in r.diagnostics["reason"][0]
+        return
+    if amplification > 1 + 1e-6:
+        # near the limit: the point may converge, but it must carry the coarse-step warning
+        assert not r.converged[0] or any("coarse time step" in w for w in r.diagnostics["warnings"][0])
         return
     assert r.converged[0], r.diagnostics["reason"]
     tf = run(m, [1e-9], [f], "tf").K[0]
@@ -249,7 +255,7 @@ def _check_located(exc: BaseException, path) -> None:
         assert exc.message.strip()
 
 
-@settings(max_examples=300, **FAST)
+@settings(max_examples=500, **FAST)
 @given(name=st.sampled_from(MODEL_NAMES), ops=st.lists(mutation, min_size=1, max_size=3))
 def test_mutated_model_files_never_crash(tmp_path_factory, name, ops):
     text = TEXTS[name]
@@ -273,7 +279,7 @@ def test_mutated_model_files_never_crash(tmp_path_factory, name, ops):
     assert np.all(np.isnan(r.K[~r.converged]))
 
 
-@settings(max_examples=60, **FAST)
+@settings(max_examples=80, **FAST)
 @given(name=st.sampled_from(MODEL_NAMES), ops=st.lists(mutation, min_size=1, max_size=3))
 def test_mutated_model_files_through_the_cli(tmp_path_factory, name, ops):
     text = TEXTS[name]
@@ -344,7 +350,7 @@ def mutate_data(lines: list[str], op) -> str:
     return "\n".join(lines) + "\n"
 
 
-@settings(max_examples=250, **FAST)
+@settings(max_examples=400, **FAST)
 @given(ops=st.lists(data_mutation, min_size=1, max_size=3))
 def test_mutated_data_files_never_crash(tmp_path_factory, ops):
     text = "\n".join(DATA_LINES)

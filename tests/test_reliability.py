@@ -301,7 +301,8 @@ def test_diverging_point_is_marked_and_the_rest_completes(tmp_path):
     assert all(rows[0][c] == "" for c in CSV_COLUMNS[3:7])
     assert all(rows[1][c] != "" for c in CSV_COLUMNS[3:7])
     rec = json.loads((out / "run.json").read_text())
-    assert rec["points"][0]["reason"].startswith("diverged") and rec["n_converged"] == 1
+    assert "diverged" in rec["points"][0]["reason"] and "stability limit" in rec["points"][0]["reason"]
+    assert rec["n_converged"] == 1 and rec["points"][0]["rk4_amplification"] > 10
     assert "nan" not in (out / "stiffness.csv").read_text().lower()
 
 

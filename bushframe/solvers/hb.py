@@ -102,6 +102,11 @@ class HBSettings:
         (at least ``2H + 2``); 4 controls aliasing.
     max_samples : int
         Largest number of instants ``M`` per period.
+    dense_max : int
+        Largest Newton system (``n_states * (2H + 1)`` unknowns) solved by
+        dense LU; larger ones are solved matrix-free by GMRES, preconditioned
+        with the exact Jacobian of the lower harmonics and per-harmonic blocks
+        of the period-mean partials above them.
     continuation : bool
         Retry rows that fail from the linear start by continuation in
         frequency from converged rows of the same amplitude and parameters.
@@ -131,6 +136,7 @@ class HBSettings:
     max_iterations: int = 40
     samples_per_harmonic: int = 4
     max_samples: int = 4096
+    dense_max: int = 256
     continuation: bool = True
     blas_threads: int | None = 1
     traces: bool = False
@@ -346,7 +352,7 @@ class _TriSolve:
     dense LU.
     """
 
-    def __init__(self, plan, m: int):
+    def __init__(self, plan, m: int, pattern: np.ndarray | None = None):
         self.m = m
         self.steps = []
         done: list = []
@@ -354,7 +360,8 @@ class _TriSolve:
             for br, bc in lv.blocks:
                 br = np.asarray(br, dtype=np.intp)
                 bc = np.asarray(bc, dtype=np.intp)
-                prev = np.asarray(done, dtype=np.intp)
+                prev = [c for c in done if pattern is None or np.any(pattern[br, c])]
+                prev = np.asarray(prev, dtype=np.intp)
                 # flat indices into J.reshape(N, m*m) of the coupling to earlier unknowns
                 cpl = (br[:, None] * m + prev[None, :]) if len(prev) else None
                 self.steps.append((br, bc, prev, cpl))
@@ -362,11 +369,16 @@ class _TriSolve:
 
     def solve(self, J: np.ndarray, b: np.ndarray) -> np.ndarray:
         """``J^-1 b`` for J (N, m, m), b (N, m, q)."""
-        N, m, q = b.shape
         Jt = np.ascontiguousarray(J.transpose(1, 2, 0))          # (m, m, N): instants last
         bt = np.ascontiguousarray(b.transpose(1, 2, 0))          # (m, q, N)
+        return self.solve_t(Jt, bt).transpose(2, 0, 1)
+
+    def solve_t(self, Jt: np.ndarray, bt: np.ndarray) -> np.ndarray:
+        """``J^-1 b`` in instants-last layout: Jt (m, m, N), bt (m, q, N) -> (m, q, N)."""
+        m, q, N = bt.shape
         Xt = np.empty_like(bt)
         bad = np.zeros(N, dtype=bool)
+        rowmax = np.max(np.abs(Jt), axis=1)                      # (m, N)
         for br, bc, prev, _ in self.steps:
             if len(bc) == 1:
                 r, c = br[0], bc[0]
@@ -374,7 +386,7 @@ class _TriSolve:
                 for c2 in prev:
                     rhs -= Jt[r, c2] * Xt[c2]
                 piv = Jt[r, c]
-                bad |= np.abs(piv) <= 1e-13 * np.max(np.abs(Jt[r]), axis=0)
+                bad |= np.abs(piv) <= 1e-13 * rowmax[r]
                 with np.errstate(divide="ignore", invalid="ignore"):
                     Xt[c] = rhs / piv
             else:
@@ -383,12 +395,11 @@ class _TriSolve:
                     rhs -= Jt[br, c2][:, None, :] * Xt[c2][None]
                 A = Jt[br[:, None], bc[None, :]].transpose(2, 0, 1)   # (N, nb, nb)
                 Xt[bc] = _solve_small(A, rhs.transpose(2, 0, 1)).transpose(1, 2, 0)
-        X = Xt.transpose(2, 0, 1)
         if np.any(bad):
-            X = X.copy()
             idx = np.flatnonzero(bad)
-            X[idx] = _solve_small(J[idx], b[idx])
-        return X
+            Xt[:, :, idx] = _solve_small(Jt[:, :, idx].transpose(2, 0, 1),
+                                         bt[:, :, idx].transpose(2, 0, 1)).transpose(1, 2, 0)
+        return Xt
 
 
 def _solve_small(A: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -588,8 +599,8 @@ class _Rows:
 # the solver
 # ---------------------------------------------------------------------------
 
-_ROW_KEYS = ("Rs", "Reff", "r", "FT", "J", "phi", "Pmin")
-_FLAT_KEYS = ("G",)
+_ROW_KEYS = ("Rs", "Reff", "r", "FT", "J", "phi", "Pmin", "hz", "hd", "gp")
+_FLAT_KEYS = ("Gt",)  #: instants-last arrays (..., R*M)
 
 
 def _ev_take(ev: dict, idx: np.ndarray, M: int) -> dict:
@@ -600,7 +611,7 @@ def _ev_take(ev: dict, idx: np.ndarray, M: int) -> dict:
         if k in _ROW_KEYS:
             out[k] = v[idx]
         elif k in _FLAT_KEYS:
-            out[k] = v[flat]
+            out[k] = v[..., flat]
     return out
 
 
@@ -669,7 +680,8 @@ class _HB:
         y = Y.reshape(RM, m)
         fz = asm.frozen(P, z, x, xdot, d)
         need_jac = jac or rows.rscale is None
-        r, Jy, F, Rm = asm.evaluate(P, fz, y, jac=need_jac)
+        fast = self.tri is not None and not st.zint
+        r, Jy, F, Rm = asm.evaluate(P, fz, y, jac=need_jac and not fast)
         Pn = np.zeros((RM, asm.nh_all))
         Pn[:, 1:] = y[:, asm.ip]
         # state rates h and conserved quantities g
@@ -683,7 +695,7 @@ class _HB:
             el, ep = els[i].element, P.eparams[i]
             dp, q = dpb[:, st.nr + k], z[:, asm.zq[k]]
             h[:, asm.zq[k]] = el.flow_derivative(ep, dp, q)
-            if jac:
+            if need_jac:
                 fp = getattr(el, "flow_partials", None)
                 if fp is not None:
                     a, b = fp(ep, dp, q)
@@ -717,6 +729,110 @@ class _HB:
             out["phi"] = self.merit(rows, out)
             return out
         # ---- partials at the instants
+        if self.tri is not None and not st.zint:
+            G_t, hz_t, hd_t, h_lin = self._partials_fast(rows, P, fz, z, y, vrel, d, r, h, dq_dp, dq_dq, M)
+            if G_t is None:
+                out["phi"] = self.merit(rows, out)
+                return out
+        else:
+            res = self._partials_generic(rows, P, fz, z, y, vrel, d, r, Jy, h, dq_dp, dq_dq, M, jac)
+            if res is None:
+                out["phi"] = self.merit(rows, out)
+                return out
+            G_t, hz_t, hd_t, h_lin = res
+        out["phi"] = self.merit(rows, out)
+        if not jac:
+            return out
+        Reff = Rg - _analyse(h_lin.reshape(R, M, n_s).transpose(0, 2, 1), H)
+        self.put_invariants(Reff, Phi)
+        nfe = len(st.fe)
+        hz = hz_t.reshape(n_s, n_s, R, M).transpose(2, 0, 1, 3)
+        hd = hd_t.reshape(n_s, nfe, R, M).transpose(2, 0, 1, 3)
+        out.update(Reff=Reff, Gt=G_t)
+        if n_s * (2 * H + 1) <= self.set.dense_max:
+            out["J"] = self.jacobian(rows, H, M, hz, hd, gp)
+        else:
+            out.update(hz=hz, hd=hd, gp=gp.reshape(R, M, n_s))
+        return out
+
+    def _partials_fast(self, rows, P, fz, z, y, vrel, d, r, h, dq_dp, dq_dq, M):
+        """Eliminated partials in instants-last layout via the block-triangular solve.
+
+        Returns ``G_t`` (m, 1 + n_s + nfe, N) = ``r_y^-1 [r, r_z, r_d]``,
+        ``hz_t`` (n_s, n_s, N), ``hd_t`` (n_s, nfe, N) and ``h_lin`` (N, n_s);
+        only sets the residual scales (and returns Nones) when the rows have
+        none yet and no Jacobian is wanted.
+        """
+        asm, st = self.asm, self.st
+        els = st.els
+        N = z.shape[0]
+        m, n_s = st.m, st.n_s
+        fe = st.fe
+        nfe = len(fe)
+        u = fz["u"]
+        FUt = np.empty((st.nmech, N))
+        FDt = np.empty((nfe, N))
+        vdep = set(P.vdep)
+        Jt = np.empty((m, m, rows.R, M))                                      # (m, m, N)
+        Jt[...] = rows.prep.K0.transpose(1, 2, 0)[..., None]
+        Jt = Jt.reshape(m, m, N)
+        for k, i in enumerate(asm.mech):
+            el, ep = els[i].element, P.eparams[i]
+            fu, fv, fdd = el.partials(ep, u[:, k], vrel[:, k], d.get(i), None)
+            FUt[k] = fu
+            if i in st.fe_elem:
+                FDt[st.fe_elem[i]] = fdd
+            if k in vdep:
+                a, b = asm.mech_a[k] - 2, asm.mech_b[k] - 2
+                if a >= 0:
+                    Jt[a, a] += fv
+                if b >= 0:
+                    Jt[b, b] += fv
+                if a >= 0 and b >= 0:
+                    Jt[a, b] -= fv
+                    Jt[b, a] -= fv
+        for k, i in enumerate(asm.res):
+            Jt[st.nmf + st.nhf + k, asm.iqr[k]] -= els[i].element.dpressure_drop(P.eparams[i], y[:, asm.iqr[k]])
+        q = 1 + n_s + nfe
+        bt = np.empty((m, q, N))
+        bt[:, 0, :] = r.T
+        bt[:, 1:1 + n_s, :] = st.rz_const[:, :, None]
+        if st.nmf:
+            bt[:st.nmf, 1:1 + n_s, :] += np.tensordot(st.Su, FUt, axes=(0, 0))
+        bt[:, 1 + n_s:, :] = 0.0
+        for j, f in enumerate(fe):
+            bt[:st.nmf, 1 + n_s + j, :] = st.Dmf[st.fpos[f]][:, None] * FDt[j][None, :]
+        if rows.rscale is None:
+            R = rows.R
+            Jm = np.abs(Jt).reshape(m, m, R, M).max(axis=3).transpose(2, 0, 1)
+            rzm = np.abs(bt[:, 1:1 + n_s, :]).reshape(m, n_s, R, M).max(axis=3).transpose(2, 0, 1)
+            rows.rscale = self._scale_from(rows, Jm, rzm)
+        Gt = self.tri.solve_t(Jt, bt)
+        # h_y @ G from the structure of h_y: u' = v, compliance volume rate q, inertance dp
+        hyG = np.zeros((n_s, q, N))
+        hyG[asm.zu] = Gt[asm.iv]
+        hyG[asm.zs] = Gt[asm.iqc]
+        for k in range(st.ni):
+            pa, pb = st.ine_p[k]
+            acc = np.zeros((q, N))
+            if pa is not None:
+                acc += Gt[pa]
+            if pb is not None:
+                acc -= Gt[pb]
+            hyG[asm.zq[k]] = acc * dq_dp[k]
+        h_lin = h - hyG[:, 0, :].T
+        hz_t = -hyG[:, 1:1 + n_s, :]
+        for k in range(st.ni):
+            hz_t[asm.zq[k], asm.zq[k]] += dq_dq[k]
+        hd_t = -hyG[:, 1 + n_s:, :]
+        return Gt, hz_t, hd_t, h_lin
+
+    def _partials_generic(self, rows, P, fz, z, y, vrel, d, r, Jy, h, dq_dp, dq_dq, M, jac):
+        """As :meth:`_partials_fast` with dense LU solves and internal element states."""
+        asm, st = self.asm, self.st
+        els = st.els
+        RM = z.shape[0]
+        m, n_s = st.m, st.n_s
         u = fz["u"]
         fe = st.fe
         nfe = len(fe)
@@ -732,17 +848,21 @@ class _HB:
         r_z = np.broadcast_to(st.rz_const, (RM, m, n_s)).copy()
         if st.nmf:
             r_z[:, :st.nmf, :] += (FU @ st.Su.reshape(st.nmech, -1)).reshape(RM, st.nmf, n_s)
-        if rows.rscale is None:
-            rows.rscale = self.residual_scale(rows, Jy, r_z, M)
-        out["phi"] = self.merit(rows, out)
-        if not jac:
-            return out
-        r_d = np.zeros((RM, m, nfe))
-        for j, f in enumerate(fe):
-            r_d[:, :st.nmf, j] = FD[:, j, None] * st.Dmf[st.fpos[f]][None, :]
         h_y = np.broadcast_to(st.hy_const, (RM, n_s, m)).copy()
         h_z = np.zeros((RM, n_s, n_s))
         h_d = np.zeros((RM, n_s, nfe))
+        if st.zint:
+            self._internal_partials(P, fz, z, vrel, d, r_z, h_y, h_z, h_d)
+        if rows.rscale is None:
+            R = rows.R
+            Jm = np.abs(Jy).reshape(R, M, m, m).max(axis=1) if m else np.zeros((R, 0, 0))
+            rzm = np.abs(r_z).reshape(R, M, m, n_s).max(axis=1)
+            rows.rscale = self._scale_from(rows, Jm, rzm)
+        if not jac:
+            return None
+        r_d = np.zeros((RM, m, nfe))
+        for j, f in enumerate(fe):
+            r_d[:, :st.nmf, j] = FD[:, j, None] * st.Dmf[st.fpos[f]][None, :]
         for k in range(st.ni):
             l = asm.zq[k]
             pa, pb = st.ine_p[k]
@@ -751,39 +871,13 @@ class _HB:
             if pb is not None:
                 h_y[:, l, pb] -= dq_dp[k]
             h_z[:, l, l] += dq_dq[k]
-        if st.zint:
-            self._internal_partials(P, fz, z, vrel, d, r_z, h_y, h_z, h_d)
         rhs = np.concatenate([r[:, :, None], r_z, r_d], axis=2)
         G = (self.tri.solve(Jy, rhs) if self.tri is not None else _solve_small(Jy, rhs)) if m else rhs
-        hyG = self._hy_times(G, h_y, dq_dp, RM)
+        hyG = np.einsum("qlm,qmc->qlc", h_y, G) if m else np.zeros((RM, n_s, rhs.shape[2]))
         h_lin = h - hyG[:, :, 0]
-        hz_eff = h_z - hyG[:, :, 1:1 + n_s]
-        hd_eff = h_d - hyG[:, :, 1 + n_s:]
-        Reff = Rg - _analyse(h_lin.reshape(R, M, n_s).transpose(0, 2, 1), H)
-        self.put_invariants(Reff, Phi)
-        out.update(Reff=Reff, G=G, J=self.jacobian(rows, H, M, hz_eff, hd_eff, gp))
-        return out
-
-    def _hy_times(self, G, h_y, dq_dp, RM):
-        """``h_y @ G`` using the structure of ``h_y`` (selections and inertance terms)."""
-        asm, st = self.asm, self.st
-        q = G.shape[2]
-        if st.zint:
-            return np.einsum("qlm,qmc->qlc", h_y, G)
-        out = np.zeros((RM, st.n_s, q))
-        if st.m == 0:
-            return out
-        out[:, asm.zu, :] = G[:, asm.iv, :]
-        out[:, asm.zs, :] = G[:, asm.iqc, :]
-        for k in range(st.ni):
-            pa, pb = st.ine_p[k]
-            acc = np.zeros((RM, q))
-            if pa is not None:
-                acc += G[:, pa, :]
-            if pb is not None:
-                acc -= G[:, pb, :]
-            out[:, asm.zq[k], :] = np.asarray(dq_dp[k])[..., None] * acc if np.ndim(dq_dp[k]) else dq_dp[k] * acc
-        return out
+        hz_t = (h_z - hyG[:, :, 1:1 + n_s]).transpose(1, 2, 0)
+        hd_t = (h_d - hyG[:, :, 1 + n_s:]).transpose(1, 2, 0)
+        return G.transpose(1, 2, 0), hz_t, hd_t, h_lin
 
     def _internal_partials(self, P, fz, z, vrel, d, r_z, h_y, h_z, h_d):
         """Finite-difference partials of mechanical elements with internal states."""
@@ -873,15 +967,19 @@ class _HB:
         return np.maximum(sc, 1e-300)
 
     # ---------------------------------------------------------------- Jacobian
-    def jacobian(self, rows: _Rows, H: int, M: int, hz_eff, hd_eff, gp) -> np.ndarray:
-        """State Jacobian (R, n_s N1, n_s N1) after the elimination of y."""
+    def jacobian(self, rows: _Rows, H: int, M: int, hz4, hd4, gp) -> np.ndarray:
+        """State Jacobian (R, n_s N1, n_s N1) after the elimination of y.
+
+        ``hz4`` (R, n_s, n_s, M), ``hd4`` (R, n_s, nfe, M): eliminated partials
+        of the state rates at the instants; ``gp`` (R*M, n_s): ``dg/dz``.
+        """
         st = self.st
         R, n_s = rows.R, st.n_s
         N1 = 2 * H + 1
         J = np.zeros((R, n_s, n_s, N1, N1))
         if n_s == 0:
             return J.reshape(R, 0, 0)
-        hz = hz_eff.reshape(R, M, n_s * n_s).transpose(0, 2, 1)
+        hz = hz4.reshape(R, n_s * n_s, M)
         nz = np.flatnonzero(np.any(hz != 0.0, axis=(0, 2)))
         if len(nz):
             J.reshape(R, n_s * n_s, N1, N1)[:, nz] = -_product_blocks(hz[:, nz], H)
@@ -895,8 +993,7 @@ class _HB:
             else:
                 J[:, l, l] += Dm
         if len(st.fe):
-            nfe = len(st.fe)
-            hd = hd_eff.reshape(R, M, n_s, nfe).transpose(0, 2, 3, 1)
+            hd = hd4
             fidx = np.asarray(st.fe)
             mc, ms = _frac_coeffs(rows.omega, rows.alpha[:, fidx], H)
             for j, f in enumerate(st.fe):
@@ -928,15 +1025,15 @@ class _HB:
             phi = phi + np.mean((ev["r"] / rows.rscale[:, None, :]) ** 2, axis=(1, 2))
         return np.where(np.isfinite(phi), phi, np.inf)
 
-    def residual_scale(self, rows: _Rows, Jy, r_z, M: int) -> np.ndarray:
-        """Scale (R, m) of each algebraic equation: ``sum |d r/d var| * scale(var)``, max over instants."""
-        st = self.st
-        R = rows.R
-        if st.m == 0:
-            return np.ones((R, 0))
-        Jy = np.abs(Jy).reshape(R, M, st.m, st.m).max(axis=1)
-        rz = np.abs(r_z).reshape(R, M, st.m, st.n_s).max(axis=1)
-        sc = np.einsum("ric,rc->ri", Jy, rows.yscale) + np.einsum("ril,rl->ri", rz, rows.zscale)
+    def _scale_from(self, rows: _Rows, Jm, rzm) -> np.ndarray:
+        """Scale (R, m) of each algebraic equation from the largest partials over the instants.
+
+        ``Jm`` (R, m, m) and ``rzm`` (R, m, n_s) are ``max_j |dr/dy|`` and
+        ``max_j |dr/dz|``; the scale is ``sum |d r/d var| * scale(var)``.
+        """
+        if self.st.m == 0:
+            return np.ones((rows.R, 0))
+        sc = np.einsum("ric,rc->ri", Jm, rows.yscale) + np.einsum("ril,rl->ri", rzm, rows.zscale)
         return np.maximum(sc, 1e-300 + 1e-12 * sc.max(axis=1, keepdims=True))
 
     # ---------------------------------------------------------------- Newton
@@ -945,27 +1042,127 @@ class _HB:
         st = self.st
         R = rows.R
         N = st.n_s * (2 * H + 1)
-        good = np.all(np.isfinite(ev["Reff"].reshape(R, -1)), axis=1) & np.all(np.isfinite(ev["G"].reshape(R, -1)),
-                                                                             axis=1)
-        if N:
+        Gt = ev["Gt"]                                            # (m, q, R*M)
+        good = np.all(np.isfinite(ev["Reff"].reshape(R, -1)), axis=1)
+        if st.m:
+            good &= np.all(np.isfinite(Gt.reshape(st.m, Gt.shape[1], R, M)), axis=(0, 1, 3))
+        if N and "J" in ev:
             J = ev["J"]
             good &= np.all(np.isfinite(J), axis=(1, 2))
             J = np.where(good[:, None, None], J, np.eye(N))
             rhs = np.where(good[:, None], -ev["Reff"].reshape(R, N), 0.0)
             dZ = _solve_small(J, rhs[..., None])[..., 0].reshape(R, st.n_s, 2 * H + 1)
+        elif N:
+            good &= (np.all(np.isfinite(ev["hz"]), axis=(1, 2, 3)) & np.all(np.isfinite(ev["hd"]), axis=(1, 2, 3))
+                     & np.all(np.isfinite(ev["gp"]), axis=(1, 2)))
+            dZ = self.krylov_step(rows, ev, H, M, good)
         else:
             dZ = np.zeros((R, 0, 2 * H + 1))
-        G = ev["G"]
-        corr = G[:, :, 0].copy()
-        if st.n_s:
-            dz = _synth(dZ, M).transpose(0, 2, 1).reshape(-1, st.n_s)
-            corr += np.einsum("qmc,qc->qm", G[:, :, 1:1 + st.n_s], dz)
-        if len(st.fe):
-            dd = self.frac_inputs(rows, dZ, H, M, sel=st.fe, with_x=False).transpose(0, 2, 1).reshape(-1, len(st.fe))
-            corr += np.einsum("qmc,qc->qm", G[:, :, 1 + st.n_s:], dd)
-        dY = -corr.reshape(R, M, st.m)
+        if st.m:
+            corr = Gt[:, 0, :].copy()                                # (m, R*M)
+            if st.n_s:
+                dz = _synth(dZ, M).transpose(1, 0, 2).reshape(st.n_s, -1)
+                for l in range(st.n_s):
+                    corr += Gt[:, 1 + l, :] * dz[l]
+            if len(st.fe):
+                dd = self.frac_inputs(rows, dZ, H, M, sel=st.fe, with_x=False).transpose(1, 0, 2).reshape(
+                    len(st.fe), -1)
+                for j in range(len(st.fe)):
+                    corr += Gt[:, 1 + st.n_s + j, :] * dd[j]
+            dY = -corr.T.reshape(R, M, st.m)
+        else:
+            dY = np.zeros((R, M, 0))
         good &= np.all(np.isfinite(dZ), axis=(1, 2)) & np.all(np.isfinite(dY), axis=(1, 2))
         return dZ, dY, good
+
+    # ---------------------------------------------------------------- matrix-free Newton system
+    def matvec(self, rows: _Rows, lin: dict, H: int, M: int, dZ: np.ndarray) -> np.ndarray:
+        """State Jacobian (after the elimination of y) times dZ (R, n_s, 2H+1), without forming it."""
+        st = self.st
+        R, n_s = rows.R, st.n_s
+        dz = _synth(dZ, M)                                                   # (R, n_s, M)
+        dh = np.einsum("rlkm,rkm->rlm", lin["hz"], dz)
+        if len(st.fe):
+            dd = self.frac_inputs(rows, dZ, H, M, sel=st.fe, with_x=False)
+            dh += np.einsum("rljm,rjm->rlm", lin["hd"], dd)
+        dg = dz
+        if st.nc:
+            dg = dz.copy()
+            dg[:, st.is_com] *= lin["gp"].transpose(0, 2, 1)[:, st.is_com]
+        out = _ddt(_analyse(dg, H), rows.omega) - _analyse(dh, H)
+        for inv in st.invariants:
+            val = np.zeros(R)
+            for l, t, s in inv["u"]:
+                val += s * rows.prep.areas[:, t] * dZ[:, l, 0]
+            for k, s in inv["c"]:
+                val += s * dg[:, self.asm.zs[k]].mean(axis=1)
+            out[:, inv["pivot"], 0] = val
+        return out
+
+    def preconditioner(self, rows: _Rows, lin: dict, H: int, M: int):
+        """Inverse of the exact Jacobian block of harmonics <= Hc and of the mean-partial blocks above."""
+        st = self.st
+        R, n_s = rows.R, st.n_s
+        Hc = H // 2
+        while Hc > 1 and n_s * (2 * Hc + 1) > self.set.dense_max:
+            Hc //= 2
+        Jc = self.jacobian(rows, Hc, M, lin["hz"], lin["hd"], lin["gp"])
+        try:
+            Jc_inv = np.linalg.inv(Jc)
+        except np.linalg.LinAlgError:
+            Jc_inv = np.linalg.pinv(Jc)
+        k = np.arange(Hc + 1, H + 1)
+        sk = 1j * rows.omega[:, None] * k                                     # (R, K)
+        gm = np.ones((R, n_s))
+        if st.nc:
+            gm[:, st.is_com] = lin["gp"].mean(axis=1)[:, st.is_com]
+        A = sk[:, :, None, None] * (np.eye(n_s) * gm[:, None, :])[:, None] - lin["hz"].mean(axis=3)[:, None]
+        if len(st.fe):
+            hdm = lin["hd"].mean(axis=3)                                      # (R, n_s, nfe)
+            for j, f in enumerate(st.fe):
+                fr = sk ** rows.alpha[:, f, None]                             # (R, K)
+                A -= (hdm[:, None, :, j, None] * fr[:, :, None, None]) * st.Cf[f][None, None, None, :]
+        try:
+            A_inv = np.linalg.inv(A)
+        except np.linalg.LinAlgError:
+            A_inv = np.linalg.pinv(A)
+        return Hc, Jc_inv, A_inv
+
+    def apply_preconditioner(self, pre, v: np.ndarray, H: int) -> np.ndarray:
+        """Preconditioner times v (R, n_s, 2H+1)."""
+        Hc, Jc_inv, A_inv = pre
+        R, n_s = v.shape[:2]
+        out = np.empty_like(v)
+        low = np.concatenate([np.arange(Hc + 1), H + 1 + np.arange(Hc)])
+        vl = v[:, :, low].reshape(R, -1)
+        out[:, :, low] = np.einsum("rij,rj->ri", Jc_inv, vl).reshape(R, n_s, len(low))
+        if Hc < H:
+            a = v[:, :, Hc + 1:H + 1]
+            b = v[:, :, H + 1 + Hc:]
+            c = (a - 1j * b).transpose(0, 2, 1)                               # (R, K, n_s)
+            x = np.einsum("rkij,rkj->rki", A_inv, c).transpose(0, 2, 1)
+            out[:, :, Hc + 1:H + 1] = x.real
+            out[:, :, H + 1 + Hc:] = -x.imag
+        return out
+
+    def krylov_step(self, rows: _Rows, ev: dict, H: int, M: int, good: np.ndarray) -> np.ndarray:
+        """Newton update by preconditioned GMRES (dense LU for rows where GMRES stalls)."""
+        st = self.st
+        R, n_s, N1 = rows.R, st.n_s, 2 * H + 1
+        lin = {k: ev[k] for k in ("hz", "hd", "gp")}
+        for k in lin:
+            lin[k] = np.where(good.reshape((-1,) + (1,) * (lin[k].ndim - 1)), lin[k], 0.0)
+        rhs = np.where(good[:, None, None], -ev["Reff"], 0.0)
+        pre = self.preconditioner(rows, lin, H, M)
+        x, conv = _gmres(lambda u: self.matvec(rows, lin, H, M, u.reshape(R, n_s, N1)).reshape(R, -1),
+                         lambda u: self.apply_preconditioner(pre, u.reshape(R, n_s, N1), H).reshape(R, -1),
+                         rhs.reshape(R, -1), tol=1e-11, restart=min(40, n_s * N1), max_restarts=4)
+        bad = np.flatnonzero(~conv & good)
+        if len(bad):
+            sr = rows.take(bad)
+            J = self.jacobian(sr, H, M, lin["hz"][bad], lin["hd"][bad], lin["gp"][bad])
+            x[bad] = _solve_small(J, rhs.reshape(R, -1)[bad][..., None])[..., 0]
+        return x.reshape(R, n_s, N1)
 
     def newton(self, rows: _Rows, Z: np.ndarray, Y: np.ndarray, H: int, maxit: int):
         """Damped Newton on ``(Z, y_j)`` for all rows.
@@ -1163,6 +1360,70 @@ class _HB:
         return Z, Y
 
 
+def _gmres(A, Minv, b: np.ndarray, tol: float, restart: int, max_restarts: int):
+    """Right-preconditioned restarted GMRES for a batch of systems ``A x = b`` (b: (R, N)).
+
+    ``A`` and ``Minv`` act on (R, N) arrays row by row. Returns ``x`` and a
+    per-row flag of ``|b - A x| <= tol |b|``.
+    """
+    R, N = b.shape
+    x = np.zeros_like(b)
+    bn = np.linalg.norm(b, axis=1)
+    bn = np.where(bn > 0, bn, 1.0)
+    conv = np.zeros(R, dtype=bool)
+    for _ in range(max_restarts):
+        r = b - A(x)
+        beta = np.linalg.norm(r, axis=1)
+        conv = beta <= tol * bn
+        if np.all(conv):
+            break
+        V = np.zeros((restart + 1, R, N))
+        W = np.zeros((restart, R, N))
+        Hh = np.zeros((R, restart + 1, restart))
+        cs = np.zeros((R, restart))
+        sn = np.zeros((R, restart))
+        g = np.zeros((R, restart + 1))
+        g[:, 0] = beta
+        V[0] = r / np.where(beta > 0, beta, 1.0)[:, None]
+        n = 0
+        for j in range(restart):
+            W[j] = Minv(V[j])
+            w = A(W[j])
+            for i in range(j + 1):
+                hij = np.einsum("rn,rn->r", w, V[i])
+                Hh[:, i, j] = hij
+                w -= hij[:, None] * V[i]
+            hn = np.linalg.norm(w, axis=1)
+            Hh[:, j + 1, j] = hn
+            V[j + 1] = w / np.where(hn > 0, hn, 1.0)[:, None]
+            for i in range(j):
+                t = cs[:, i] * Hh[:, i, j] + sn[:, i] * Hh[:, i + 1, j]
+                Hh[:, i + 1, j] = -sn[:, i] * Hh[:, i, j] + cs[:, i] * Hh[:, i + 1, j]
+                Hh[:, i, j] = t
+            den = np.hypot(Hh[:, j, j], Hh[:, j + 1, j])
+            ok = den > 0
+            cs[:, j] = np.where(ok, Hh[:, j, j] / np.where(ok, den, 1.0), 1.0)
+            sn[:, j] = np.where(ok, Hh[:, j + 1, j] / np.where(ok, den, 1.0), 0.0)
+            Hh[:, j, j] = np.where(ok, den, Hh[:, j, j])
+            Hh[:, j + 1, j] = 0.0
+            g[:, j + 1] = -sn[:, j] * g[:, j]
+            g[:, j] = cs[:, j] * g[:, j]
+            n = j + 1
+            if np.all((np.abs(g[:, j + 1]) <= tol * bn) | conv):
+                break
+        # y from the triangular system, then x += W y
+        y = np.zeros((R, n))
+        for i in range(n - 1, -1, -1):
+            acc = g[:, i] - np.einsum("rk,rk->r", Hh[:, i, i + 1:n], y[:, i + 1:n])
+            d = Hh[:, i, i]
+            y[:, i] = np.where(d != 0, acc / np.where(d != 0, d, 1.0), 0.0)
+        y = np.where(conv[:, None], 0.0, y)
+        x += np.einsum("krn,rk->rn", W[:n], y)
+    r = b - A(x)
+    conv = np.linalg.norm(r, axis=1) <= tol * bn
+    return x, conv
+
+
 def _fd_vec(fun, x):
     h = 1e-6 * np.maximum(np.abs(x), 1e-9) + 1e-12
     return (fun(x + h) - fun(x - h)) / (2 * h)[:, None]
@@ -1266,7 +1527,7 @@ def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, st_: HBSettings, pr
         except Exception:  # noqa: BLE001 - the plan is an optimisation only
             plan = None
         if plan is not None and plan.levels:
-            hb.tri = _TriSolve(plan, S.m)
+            hb.tri = _TriSolve(plan, S.m, asm.incidence_pattern(prep.vdep))
     H0 = max(1, int(st_.harmonics))
     Hmax = max(H0, int(st_.max_harmonics))
     M0 = max(int(st_.samples_per_harmonic) * H0, 2 * H0 + 2)
@@ -1367,7 +1628,7 @@ def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, st_: HBSettings, pr
 _TRACE_POINTS = 256
 
 #: instants per harmonic from which the harmonic check is made even if M has not settled
-_H_CHECK_RATIO = 32
+_H_CHECK_RATIO = 16
 
 
 def _next_level(mres: bool, hres: bool, H: int, M: int) -> str:
