@@ -397,7 +397,7 @@ class Assembly:
                 y = y - dy
                 if prep.linear_unknowns:
                     break
-                ref = np.abs(y) + 1e-9 * np.max(np.abs(y), axis=0, keepdims=True) + 1e-300
+                ref = np.abs(y) + 1e-9 * np.max(np.abs(y), axis=0, keepdims=True) + 1e-30
                 step = np.max(np.abs(dy) / ref, axis=1)
                 if np.all(step < tol):
                     break

@@ -493,7 +493,17 @@ def validate(
         m = load_model(model_file)
         asm = m.assembly()
         prep = asm.prepare(m.parameters.evaluate(np.array([1e-3])), 1)
-        asm.rest_unknowns(prep)
+        y_rest = asm.rest_unknowns(prep)
+        notes = []
+        if m.pressure_datum == "absolute" and asm.nh_all > 1:
+            from .sweep import VAPOUR_PRESSURE_PA  # noqa: PLC0415
+            P = asm.pressures(y_rest)[0]
+            low = [f"{n} ({P[asm.hcol[n]]:.4g} Pa)" for n in asm.hyd_free if P[asm.hcol[n]] < VAPOUR_PRESSURE_PA]
+            if low:
+                notes.append(f"pressure_datum is absolute but at rest {', '.join(low)} "
+                             f"{'is' if len(low) == 1 else 'are'} below the vapour pressure "
+                             f"{VAPOUR_PRESSURE_PA / 1e3:g} kPa: every sweep point will warn of cavitation; "
+                             "give the chambers their rest pressure p0, or use pressure_datum: gauge")
         try:
             K = asm.stiffness(asm.prepare(m.parameters.evaluate(np.full(2, 1e-3)), 2),
                               2j * np.pi * np.array([1.0, 50.0]))
@@ -503,6 +513,9 @@ def validate(
             raise InputError("the linearised network is singular: its transfer function is not finite",
                              file=str(model_file), hint="check the node names and that every chamber has a wall, "
                                                         "compliance or track")
+    if not quiet:
+        for note in notes:
+            err.print(f"[yellow]warning:[/] {escape(note)}", markup=True)
     if quiet:
         return
     out.print(f"{model_file}: model {m.name} is valid; states {', '.join(asm.state_names) or '(none)'}; "

@@ -15,8 +15,10 @@ scalar parameter (``eta_c``), an amplitude table (``A_x`` of model IV-2: all
 its entries) or one table entry (``A_x@0.1mm``).
 
 Scaling. Parameter values span 1e-23 .. 1e12, so LM works in scaled units
-``u``: ``u = ln(x / x0)`` for a positive parameter with a lower bound >= 0
-(a relative change), else ``u = (x - x0) / |x0|``. Bounds are the model
+``u``: ``u = ln(x / x0)`` for a strictly positive parameter (a positive lower
+bound, or an element range open at 0 such as an area), else ``u = (x - x0) /
+|x0|`` (a relative change too, and a parameter with ``min: 0`` such as a
+damping or friction coefficient can reach 0, where it is flagged on its bound). Bounds are the model
 file's ``min``/``max`` intersected with the admissible range of every
 element parameter the model parameter feeds.
 
@@ -504,8 +506,8 @@ class FitResult:
     singular_values : ndarray
         Relative singular values of the scaled Jacobian (free, not on a bound).
     non_identifiable : list of dict
-        Each: ``combination`` (key -> weight of ``ln x``; ``x`` itself for
-        linearly scaled ones), ``relative_singular_value``, ``kind``
+        Each: ``combination`` (key -> weight of ``ln|x|``, or of the scaled
+        unit for a parameter at 0), ``relative_singular_value``, ``kind``
         (``non-identifiable`` or ``poorly determined``) and ``text``.
     notes : list of str
     settings : dict
@@ -710,6 +712,8 @@ def _scaling(model: Model, keys: list[str]) -> tuple[_Scaling, list[str]]:
         e = entries[k]
         elo, eloi, ehi, ehii = ebounds.get(e.name, (None, True, None, True))
         low, high = e.min, e.max
+        # strictly positive: a positive lower bound, or an exclusive one at 0 (an area, sigma of tanh)
+        positive = (low is not None and low > 0) or (elo is not None and (elo > 0 or (elo == 0 and not eloi)))
         if elo is not None and (low is None or elo > low):
             low = elo if eloi or elo == 0 else elo * (1 + 1e-12) + 1e-300
         if ehi is not None and (high is None or ehi < high):
@@ -720,7 +724,9 @@ def _scaling(model: Model, keys: list[str]) -> tuple[_Scaling, list[str]]:
         if low is not None and high is not None and v == low == high:
             raise InputError(f"free parameter {k!r} has min = max = {v:g}: nothing to fit", file=model.path,
                              hint="widen its bounds or remove it from the free parameters")
-        use_log = v > 0 and low is not None and low >= 0
+        # log scaling for strictly positive parameters; linear (in units of the start value) for those
+        # that may reach a bound of 0 (damping, friction: the fit can switch an element off)
+        use_log = v > 0 and positive
         if use_log:
             s = 1.0
         elif v != 0:
@@ -785,7 +791,8 @@ class _Problem:
         self.cache = (u.copy(), r, b.K[0], b.ok[0], b.reason[0])
         self.nfev += 1
         if self.progress is not None:
-            self.progress({"event": "residual", "nfev": self.nfev, "cost": 0.5 * float(r @ r)})
+            self.progress({"event": "residual", "nfev": self.nfev, "cost": 0.5 * float(r @ r),
+                           "values": dict(zip(self.scl.keys, self.scl.to_x(u).tolist()))})
         return r
 
     def jac(self, u, central: bool = False, h: float | None = None):
@@ -1084,7 +1091,13 @@ def _fit_one(model, data, free, method, settings, max_nfev, K0, diff_step, rcond
 
 
 def _uncertainty(J, r, u, scl: _Scaling, at_bound, rcond, ok):
-    """Standard errors [SI], correlation, relative singular values, weak combinations, identifiable flags."""
+    """Standard errors [SI], correlation, relative singular values, weak combinations, identifiable flags.
+
+    The analysis runs in relative units ``d ln|x|`` for every parameter
+    (whatever its fit scaling), so that singular values and combinations do
+    not depend on the units; a parameter at 0 uses its scaled unit instead.
+    Parameters held on a bound are left out.
+    """
     n = u.size
     stderr: list[float | None] = [None] * n
     corr = np.full((n, n), np.nan)
@@ -1094,9 +1107,14 @@ def _uncertainty(J, r, u, scl: _Scaling, at_bound, rcond, ok):
     rows = np.concatenate([ok] * 2)
     if not act:
         return stderr, corr, np.zeros(0), combos, ident
-    Ja = J[rows][:, act]
+    x = scl.to_x(u)[act]
+    dxdu = scl.dx_du(u)[act]
+    rel_unit = x != 0
+    # dx / d(coordinate of the analysis): x for ln|x|, dx/du where x = 0
+    dxdc = np.where(rel_unit, np.abs(x), dxdu)
+    Ja = J[rows][:, act] * (dxdc / dxdu)
     ra = r[rows]
-    Us, S, Vt = np.linalg.svd(Ja, full_matrices=False)
+    _, S, Vt = np.linalg.svd(Ja, full_matrices=False)
     smax = S[0] if S.size and S[0] > 0 else 1.0
     rel = S / smax
     keep = rel >= rcond
@@ -1105,22 +1123,22 @@ def _uncertainty(J, r, u, scl: _Scaling, at_bound, rcond, ok):
     s = math.sqrt(s2)
     weak = np.zeros(len(act), dtype=bool)
     for i in range(S.size):
-        v = Vt[i]
+        v = Vt[i] * np.sign(Vt[i][np.argmax(np.abs(Vt[i]))])
         sd_dir = s / S[i] if S[i] > 0 else np.inf
         if keep[i] and sd_dir <= 1.0:
             continue
         kind = "non-identifiable" if not keep[i] else "poorly determined"
         comp = {scl.keys[act[j]]: float(v[j]) for j in np.argsort(-np.abs(v)) if abs(v[j]) >= 0.05}
-        terms = " ".join(f"{w:+.3f}*{'ln ' if scl.log[scl.keys.index(k)] else ''}{k}" for k, w in comp.items())
+        terms = " ".join(f"{w:+.3f}*{'ln ' if rel_unit[act.index(scl.keys.index(k))] else 'u '}{k}"
+                         for k, w in comp.items())
         combos.append({"kind": kind, "relative_singular_value": float(rel[i]),
                        "std_along_direction": _finite_or_none(sd_dir), "combination": comp,
                        "text": f"{terms} is {kind} (relative singular value {rel[i]:.2e})"})
         if not keep[i]:
             weak |= np.abs(v) >= 0.1
     Vk = Vt[keep].T
-    cov_u = s2 * (Vk / S[keep] ** 2) @ Vk.T
-    dxdu = scl.dx_du(u)[act]
-    cov_x = cov_u * np.outer(dxdu, dxdu)
+    cov_c = s2 * (Vk / S[keep] ** 2) @ Vk.T
+    cov_x = cov_c * np.outer(dxdc, dxdc)
     sd = np.sqrt(np.clip(np.diag(cov_x), 0, None))
     for a, j in enumerate(act):
         if weak[a]:

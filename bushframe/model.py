@@ -181,7 +181,7 @@ class Model:
         except (AttributeError, TypeError, NotImplementedError):  # assembler API changed: skip this check
             return
         scale = np.max(np.abs(dz1), axis=0)
-        bad = np.abs(dz0) > 1e-6 * scale[None, :] + 1e-300
+        bad = np.abs(dz0) > 1e-6 * scale[None, :] + 1e-20  # absolute floor: rounding at rest
         bad &= np.isfinite(dz0)
         if not np.any(bad):
             return

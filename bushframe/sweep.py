@@ -600,6 +600,16 @@ def _failed_chunk(n: int, why: str):
             {"reason": np.array([why] * n, dtype=object)}, {}, None, None)
 
 
+def _timed(model: Model, method: str, settings, amp, freq, progress=None):
+    """:func:`_solve_robust` recording the chunk's CPU and wall time in its info."""
+    c0, w0 = time.process_time(), time.perf_counter()
+    part = _solve_robust(model, method, settings, amp, freq, progress)
+    info = dict(part[3])
+    info["chunk_cpu_s"] = [round(time.process_time() - c0, 3)]
+    info["chunk_wall_s"] = [round(time.perf_counter() - w0, 3)]
+    return part[:3] + (info,) + part[4:]
+
+
 def _solve_robust(model: Model, method: str, settings, amp, freq, progress=None, budget=None):
     """:func:`_solve_chunk`, turning a solver exception into failed points (bisecting to find them).
 
@@ -727,7 +737,7 @@ def _worker_chunk(k: int, amp, freq):
         except Exception:  # noqa: BLE001 - progress is best effort
             pass
 
-    return _solve_robust(model, method, settings, amp, freq, progress)
+    return _timed(model, method, settings, amp, freq, progress)
 
 
 def _stop_pool(ex) -> None:
@@ -900,6 +910,8 @@ def run(model: Model, amplitudes_m, freqs_hz, method: str | None = None,
         for key, v in inf.items():
             if key in ("steps", "row_steps") and isinstance(v, (int, np.integer)):
                 info[key] = info.get(key, 0) + int(v)
+            elif key in ("chunk_cpu_s", "chunk_wall_s"):
+                info[key] = info.get(key, []) + list(v)
             else:
                 info.setdefault(key, v)
         if tr is not None:
@@ -927,7 +939,7 @@ def run(model: Model, amplitudes_m, freqs_hz, method: str | None = None,
                 if progress is not None:
                     off = int(done.sum())
                     prog = (lambda d_, t_, off=off: progress(off + d_, n))
-                absorb(idx, _solve_robust(model, method, settings, amp[idx], freq[idx], prog))
+                absorb(idx, _timed(model, method, settings, amp[idx], freq[idx], prog))
                 if progress is not None:
                     progress(int(done.sum()), n)
                 if on_chunk is not None and not np.all(done):

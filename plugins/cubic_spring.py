@@ -67,13 +67,15 @@ class CubicComplianceSpring(MechanicalElement):
         """Absolute chamber pressure [Pa] at wall displacement u [m] (real root of eq. 16)."""
         b3, b2, b1 = p["beta_C3"], p["beta_C2"], p["beta_C1"]
         c0 = p["beta_C0"] - p["V_c0"] - p["A_c"] * u
-        # depressed cubic t^3 + P t + Q = 0 with p = t - b2/(3 b3)
-        shift = b2 / (3.0 * b3)
-        P = (3.0 * b3 * b1 - b2 * b2) / (3.0 * b3 * b3)
-        Q = (2.0 * b2 ** 3 - 9.0 * b3 * b2 * b1 + 27.0 * b3 * b3 * c0) / (27.0 * b3 ** 3)
-        D = np.sqrt(0.25 * Q * Q + P ** 3 / 27.0)
+        # depressed cubic t^3 + P t + Q = 0 with p = t - b2/(3 b3); powers written as products (hot path)
+        i3 = 1.0 / (3.0 * b3)
+        shift = b2 * i3
+        P = (b1 - b2 * shift) / b3
+        Q = (2.0 * shift * shift * shift - b1 * shift / b3 + c0 / b3)
+        D = np.sqrt(0.25 * Q * Q + P * P * P * (1.0 / 27.0))
         # choose the cube-root branch without cancellation; G != 0 because P > 0
-        G = -np.sign(Q + (Q == 0)) * np.cbrt(0.5 * np.abs(Q) + D)
+        G = np.cbrt(0.5 * np.abs(Q) + D)
+        G = np.where(Q > 0, -G, G)
         t = G - P / (3.0 * G)
         # one Newton polish on the full cubic (removes residual rounding)
         pr = t - shift

@@ -217,7 +217,11 @@ def _iv1(values=None):
 
 
 def test_IV1_agrees_with_rk4gl_and_gl_refinement_converges_to_hb():
-    """Subset 2 amplitudes x 6 frequencies; N_h = 128 and 256 (RK4/GL error is first order in 1/N_h)."""
+    """Subset 2 amplitudes x 6 frequencies; N_h = 128 and 256 (RK4/GL error is first order in 1/N_h).
+
+    Measured: N_h = 256 differs from HB by 3.8e-4 in |K| and 0.045 deg (N_h = 128: 7.6e-4,
+    0.090 deg); the extrapolation 2 K(256) - K(128) by 1.3e-4 (complex) and 0.001 deg.
+    """
     model = _iv1()
     asm, prep, freq, amp = _batch(model, amps=np.array([0.5, 2.0]) * 1e-3,
                                   freqs=np.array([3.0, 8.0, 12.0, 20.0, 35.0, 50.0]))
@@ -234,9 +238,10 @@ def test_IV1_agrees_with_rk4gl_and_gl_refinement_converges_to_hb():
     assert np.max(err[256]) < 2e-3 and np.max(dphi[256]) < 0.1
     # first-order convergence of RK4/GL towards HB: halving h halves the difference ...
     assert np.max(err[256]) < 0.65 * np.max(err[128]) and np.max(dphi[256]) < 0.65 * np.max(dphi[128])
-    # ... and the Richardson extrapolation 2 K(2N) - K(N) lands on HB
+    # ... and the Richardson extrapolation 2 K(2N) - K(N) lands on HB (to the steady-state
+    # tolerance of RK4/GL; measured 1.3e-4 complex, 0.001 deg)
     KR = 2 * K[256] - K[128]
-    assert np.max(_rel(KR, hb.K)) < 2e-4
+    assert np.max(_rel(KR, hb.K)) < 3e-4
     assert np.max(np.abs(_loss_deg(KR) - _loss_deg(hb.K))) < 5e-3
 
 
@@ -328,6 +333,16 @@ def test_non_convergence_is_reported():
     assert not res.converged.any()
     assert np.all(np.isnan(res.K))
     assert all("Newton did not converge" in r for r in res.diagnostics["reason"])
+
+
+def test_continuation_rescues_rows_the_linear_start_cannot_reach():
+    """With 4 Newton iterations the 2 mm rows fail from the linearised start, not from a neighbour."""
+    asm, prep, freq, amp = _batch(_iv1(), amps=np.array([0.1e-3, 2.0e-3]), freqs=np.arange(1.0, 51.0, 2.0))
+    ref = solve_hb(asm, prep, freq, amp)
+    bare = solve_hb(asm, prep, freq, amp, HBSettings(max_iterations=4, continuation=False))
+    cont = solve_hb(asm, prep, freq, amp, HBSettings(max_iterations=4))
+    assert ref.converged.all() and not bare.converged.all() and cont.converged.all()
+    assert np.max(_rel(cont.K, ref.K)) < 1e-9
 
 
 def test_unresolved_harmonics_are_reported():

@@ -9,8 +9,8 @@
   :class:`~bushframe.errors.BushframeError`.
 
 Budget (``max_examples``, all ``derandomize=True`` so CI is reproducible):
-networks 60 (HB) + 12 (RK4/GL), model-file mutations 500 (API) + 80 (CLI),
-data-file mutations 400. Total about 40 s on the 2-core CI machine.
+networks 100 (HB) + 20 (RK4/GL), model-file mutations 1000 (API) + 150 (CLI),
+data-file mutations 800: 2070 inputs, about 30 s on the 2-core CI machine.
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ import re
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import HealthCheck, Phase, event, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
@@ -142,7 +142,7 @@ def _k_gl(m: Model, freqs, amp, n_h: int) -> np.ndarray:
     return asm.stiffness(prep, 2j * np.pi * np.asarray(freqs))
 
 
-@settings(max_examples=60, **FAST)
+@settings(max_examples=100, **FAST)
 @given(net=networks(), f1=st.floats(1.0, 15.0), f2=st.floats(15.0, 60.0))
 def test_random_network_assembles_is_passive_and_hb_matches_tf(net, f1, f2):
     text, _ = net
@@ -167,7 +167,7 @@ def test_random_network_assembles_is_passive_and_hb_matches_tf(net, f1, f2):
 N_H = 32
 
 
-@settings(max_examples=12, **FAST)
+@settings(max_examples=20, **FAST)
 @given(net=networks(), f=st.floats(2.0, 40.0))
 def test_random_network_rk4gl_matches_transfer_function(net, f):
     """RK4/GL at N_h = 32 against the transfer function, with a tolerance from the GL error.
@@ -189,11 +189,14 @@ def test_random_network_rk4gl_matches_transfer_function(net, f):
     if amplification > 10:
         # explicit RK4 cannot take this step (a stiff chamber or wall): the point must be refused, not guessed
         assert not r.converged[0] and "stability limit" in r.diagnostics["reason"][0]
+        event("rk4gl: refused, step beyond the stability limit")
         return
     if amplification > 1 + 1e-6:
         # near the limit: the point may converge, but it must carry the coarse-step warning
         assert not r.converged[0] or any("coarse time step" in w for w in r.diagnostics["warnings"][0])
+        event("rk4gl: near the stability limit, warned")
         return
+    event("rk4gl: compared with the transfer function")
     assert r.converged[0], r.diagnostics["reason"]
     tf = run(m, [1e-9], [f], "tf").K[0]
     assert abs(r.K[0] / tf - 1) <= max(np.pi * a_max / N_H, 2e-3)
@@ -255,7 +258,7 @@ def _check_located(exc: BaseException, path) -> None:
         assert exc.message.strip()
 
 
-@settings(max_examples=500, **FAST)
+@settings(max_examples=1000, **FAST)
 @given(name=st.sampled_from(MODEL_NAMES), ops=st.lists(mutation, min_size=1, max_size=3))
 def test_mutated_model_files_never_crash(tmp_path_factory, name, ops):
     text = TEXTS[name]
@@ -273,13 +276,15 @@ def test_mutated_model_files_never_crash(tmp_path_factory, name, ops):
             r = run(m, [1e-4, 2e-3], [5.0, 12.0], "tf")
     except BushframeError as exc:
         _check_located(exc, p)
+        event(f"error: {type(exc).__name__}")
         return
+    event("valid model")
     # a valid result: every value is either a finite number or marked as not converged
     assert np.all(np.isfinite(r.K[r.converged]))
     assert np.all(np.isnan(r.K[~r.converged]))
 
 
-@settings(max_examples=80, **FAST)
+@settings(max_examples=150, **FAST)
 @given(name=st.sampled_from(MODEL_NAMES), ops=st.lists(mutation, min_size=1, max_size=3))
 def test_mutated_model_files_through_the_cli(tmp_path_factory, name, ops):
     text = TEXTS[name]
@@ -350,7 +355,7 @@ def mutate_data(lines: list[str], op) -> str:
     return "\n".join(lines) + "\n"
 
 
-@settings(max_examples=400, **FAST)
+@settings(max_examples=800, **FAST)
 @given(ops=st.lists(data_mutation, min_size=1, max_size=3))
 def test_mutated_data_files_never_crash(tmp_path_factory, ops):
     text = "\n".join(DATA_LINES)
@@ -365,9 +370,11 @@ def test_mutated_data_files_never_crash(tmp_path_factory, ops):
     except InputError as exc:
         assert exc.file == str(p), exc
         assert exc.message.strip()
+        event("data: InputError" + (" with line" if exc.line else " (file level)"))
         return
     except BushframeError as exc:  # pragma: no cover - only InputError is expected here
         pytest.fail(f"unexpected error type {type(exc).__name__}: {exc}")
+    event("data: valid")
     assert len(d) > 0
     assert np.all(np.isfinite(d.K)) and np.all(np.abs(d.K) > 0)
     assert np.all(d.frequency_hz > 0) and np.all(d.amplitude_pp_m > 0)

@@ -144,10 +144,6 @@ def test_tutorial_model_file_is_valid():
     assert "q[track2_inertance]" in m.assembly().state_names
 
 
-@pytest.mark.xfail(strict=True, reason="assembler: a linear resistor straight between the two chambers of "
-                                       "IV-1 (a decoupler orifice) has 'no consistent rest state': Newton's "
-                                       "relative step test never passes for unknowns that are 0 at rest and "
-                                       "jitter at 1e-37 (lead to fix, then drop this mark)")
 def test_decoupler_orifice_between_the_chambers(tmp_path):
     from bushframe.model import load_model
 

@@ -30,28 +30,34 @@ of one period (``M >= 2H + 2``). The equations are
   leave undetermined, replaces one mean state equation of the region.
 
 Newton's method acts on ``(Z, y_j)`` with the exact Jacobian: the element
-partials at the instants (``dF/du``, ``dF/dd`` of mechanical elements, the
-Jacobian ``dr/dy`` of :meth:`Assembly.evaluate`, inertance and compliance
-laws; finite differences for elements that give only a time law) are
-eliminated instant by instant (``dy_j = -r_y^-1 (r + r_z dz_j + r_d dd_j)``,
-batched ``m x m`` solves), and the state Jacobian
-``D P diag(g') E - P diag(h_z) E - P diag(h_d) E Lambda`` is assembled from
-the DFT of the partials (Toeplitz-plus-Hankel blocks in the harmonic index)
-and solved batched and dense over all rows. A backtracking line search on a
+partials at the instants (``dF/du``, ``dF/dd`` of mechanical elements,
+``dF/dv`` of velocity-dependent ones, ``dpressure_drop`` of resistances,
+inertance and compliance laws; finite differences for elements that give
+only a time law) are eliminated instant by instant
+(``dy_j = -r_y^-1 (r + r_z dz_j + r_d dd_j)``, a forward substitution in the
+block-triangular order of :meth:`Assembly.block_plan
+<bushframe.assembler.Assembly.block_plan>`, dense LU where that fails), and
+the state Jacobian ``D P diag(g') E - P diag(h_z) E - P diag(h_d) E Lambda``
+is assembled from the DFT of the partials (Toeplitz-plus-Hankel blocks in the
+harmonic index) and solved batched by dense LU over all rows; above
+``dense_max`` unknowns it is applied matrix-free inside GMRES, preconditioned
+by the exact Jacobian of the lower harmonics. A backtracking line search on a
 scaled residual keeps the iteration robust.
 
 Resolution
 ----------
 Two resolutions are adapted per row until ``K`` settles to ``k_tol``
 (relative change between consecutive refinements): the harmonic count ``H``
-and the number of instants ``M``. A sharp nonlinearity such as the friction
+and the number of instants ``M``. A sharp law such as the friction
 ``mu tanh(sigma v)`` with ``sigma = 1000 s/m`` leaves the states smooth
-(``H = 8..16`` resolves them to about 1e-7) but makes the DFT quadrature of
-the element laws converge only like ``1/M`` until the instants resolve the
-``tanh`` width; refining ``M`` at fixed ``H`` costs ``O(M)`` instead of the
-``O(H^3)`` of more harmonics. The sequence is ``(H0, M0)``, then
-``(2 H0, 2 M0)``; if ``K`` moved more than ``k_tol``, ``M`` is doubled until
-it settles and then ``H`` until it settles.
+(``H = 8..16`` resolves IV-1 to about 1e-7 at 2 mm) but makes the DFT
+quadrature of the element laws converge slowly until the instants resolve
+the ``tanh`` width (about ``4 sigma |v|_max`` instants per period); refining
+``M`` at fixed ``H`` costs ``O(M)`` instead of the ``O(H^3)`` of more
+harmonics. From ``(H0, M0 = samples_per_harmonic * H0)``, ``M`` is doubled
+until ``K`` settles (or ``M >= 16 H``, where aliasing no longer masks the
+harmonic check), then ``H`` is doubled (keeping ``M >= samples_per_harmonic *
+H``) until ``K`` settles, then ``M`` again until it settles.
 
 All rows start from the linearised network's response
 (:meth:`Assembly.transfer_matrix <bushframe.assembler.Assembly.transfer_matrix>`)
@@ -68,7 +74,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -588,11 +594,24 @@ class _Rows:
         new._flat = {}
         return new
 
-    def flat(self, M: int) -> Prepared:
-        """The rows' Prepared repeated over M instants (row-major: row, instant)."""
-        if M not in self._flat:
-            self._flat = {M: self.prep.take(np.repeat(np.arange(self.R), M))}
-        return self._flat[M]
+    def flat(self, M: int, k0: bool = True) -> Prepared:
+        """The rows' Prepared repeated over M instants (row-major: row, instant).
+
+        With ``k0=False`` the constant Jacobian ``K0`` is left out (a
+        placeholder), for evaluations that do not ask the assembler for its
+        Jacobian.
+        """
+        key = (M, k0)
+        if key not in self._flat:
+            idx = np.repeat(np.arange(self.R), M)
+            p = self.prep
+            if k0:
+                self._flat = {key: p.take(idx)}
+            else:
+                m = p.K0.shape[1]
+                self._flat = {key: replace(p, B=len(idx), K0=np.zeros((0, m, m)), areas=p.areas[idx],
+                                           eparams=[{k: v[idx] for k, v in ep.items()} for ep in p.eparams])}
+        return self._flat[key]
 
 
 # ---------------------------------------------------------------------------
@@ -666,7 +685,8 @@ class _HB:
         asm, st = self.asm, self.st
         els = st.els
         R, M = rows.R, Y.shape[1]
-        P = rows.flat(M)
+        fast = self.tri is not None and not st.zint
+        P = rows.flat(M, k0=not fast)
         n_s, m = st.n_s, st.m
         RM = R * M
         zt = _synth(Z, M)                                     # (R, n_s, M)
@@ -680,7 +700,6 @@ class _HB:
         y = Y.reshape(RM, m)
         fz = asm.frozen(P, z, x, xdot, d)
         need_jac = jac or rows.rscale is None
-        fast = self.tri is not None and not st.zint
         r, Jy, F, Rm = asm.evaluate(P, fz, y, jac=need_jac and not fast)
         Pn = np.zeros((RM, asm.nh_all))
         Pn[:, 1:] = y[:, asm.ip]
@@ -1560,6 +1579,7 @@ def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, st_: HBSettings, pr
     mres = np.zeros(B, dtype=bool)
     hres = np.zeros(B, dtype=bool)
     kind = np.array([""] * B, dtype=object)
+    dk_of = {"H": np.full(B, np.nan), "M": np.full(B, np.nan)}
     finished = np.zeros(B, dtype=bool)
     while not np.all(finished):
         pend = np.flatnonzero(~finished)
@@ -1588,8 +1608,10 @@ def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, st_: HBSettings, pr
                     kchange[b] = dk
                     if kind[b] == "M":
                         mres[b] = dk < st_.k_tol
+                        dk_of["M"][b] = dk
                     else:
                         hres[b] = dk < st_.k_tol
+                        dk_of["H"][b] = dk
                 first[b] = False
                 nxt = _next_level(mres[b], hres[b], H, M)
                 if nxt == "done":
@@ -1603,9 +1625,13 @@ def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, st_: HBSettings, pr
                 else:
                     H2, M2 = H, 2 * M
                 if H2 > Hmax or M2 > Mmax:
-                    what = "max_harmonics" if H2 > Hmax else "max_samples"
-                    reason[b] = (f"K not resolved to k_tol = {st_.k_tol:g} within {what} "
-                                 f"(H = {H}, M = {M}, last relative change {dk:.2g})")
+                    if nxt == "H":
+                        what = (f"harmonics: K changed by {dk_of['H'][b]:.2g} (relative) between H = {H // 2} and "
+                                f"{H}" if np.isfinite(dk_of["H"][b]) else "harmonics: no check possible")
+                    else:
+                        what = f"instants: K changed by {dk_of['M'][b]:.2g} (relative) between M = {M // 2} and {M}"
+                    lim = f"max_harmonics = {Hmax}" if H2 > Hmax else f"max_samples = {Mmax}"
+                    reason[b] = f"K not resolved to k_tol = {st_.k_tol:g} within {lim} ({what})"
                     finished[b] = True
                     continue
                 kind[b] = nxt
