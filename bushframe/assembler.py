@@ -397,9 +397,13 @@ class Assembly:
                 y = y - dy
                 if prep.linear_unknowns:
                     break
-                ref = np.abs(y) + 1e-9 * np.max(np.abs(y), axis=0, keepdims=True) + 1e-30
-                step = np.max(np.abs(dy) / ref, axis=1)
-                if np.all(step < tol):
+                # rows that became non-finite are left out of the test (reported by ok below),
+                # so one diverging row cannot hold the others back or spoil their scale
+                fin = np.all(np.isfinite(y), axis=1) & np.all(np.isfinite(dy), axis=1)
+                ay = np.abs(np.where(fin[:, None], y, 0.0))
+                ref = ay + 1e-9 * np.max(ay, axis=0, keepdims=True) + 1e-30
+                step = np.where(fin, np.max(np.abs(np.where(fin[:, None], dy, 0.0)) / ref, axis=1), np.inf)
+                if np.all((step < tol) | ~fin):
                     break
             else:
                 ok = step < 1e-4
@@ -1333,9 +1337,14 @@ def _pressure_fun(nmf: int, a: int, b: int):
 
 
 def _lstsq_rows(J, r):
-    out = np.empty_like(r)
+    """Row-by-row least squares for batches with a singular matrix; non-finite rows give NaN."""
+    out = np.full_like(r, np.nan)
     for b in range(J.shape[0]):
-        out[b] = np.linalg.lstsq(J[b], r[b], rcond=None)[0]
+        if np.all(np.isfinite(J[b])) and np.all(np.isfinite(r[b])):
+            try:
+                out[b] = np.linalg.lstsq(J[b], r[b], rcond=None)[0]
+            except np.linalg.LinAlgError:
+                pass
     return out
 
 

@@ -198,3 +198,24 @@ def test_node_in_two_domains_is_refused():
     with pytest.raises(InputError) as exc:
         model_from_text(bad)
     assert "w1" in str(exc.value) and "domain" in str(exc.value)
+
+
+def test_one_nonfinite_row_does_not_spoil_the_batch_newton():
+    """Batched Newton: a diverged row (NaN state) is reported alone; the other rows converge."""
+    m = load_model(MODEL_DEFS / "IV-1.yaml")
+    asm = m.assembly()
+    B = 4
+    prep = asm.prepare(m.parameters.evaluate(np.full(B, 1e-3)), B)
+    z = asm.rest_state(prep)
+    z[:, 0] = [1e-5, np.nan, -2e-5, 3e-5]
+    y0 = asm.rest_unknowns(prep)
+    xdot = np.full(B, 0.01)
+    d = {i: np.zeros(B) for i in asm.frac}
+    y, ok, _ = asm.solve(prep, z, np.zeros(B), xdot, d, y0)
+    assert ok.tolist() == [True, False, True, True]
+    fz = asm.frozen(prep, z, np.zeros(B), xdot, d)
+    r0 = asm.evaluate(prep, fz, y0, jac=False)[0]
+    r = asm.evaluate(prep, fz, y, jac=False)[0]
+    good = [0, 2, 3]
+    assert np.all(np.isfinite(y[good]))
+    assert np.all(np.abs(r[good]) <= 1e-9 * np.abs(r0[good]).max(axis=1, keepdims=True) + 1e-12)
