@@ -388,7 +388,7 @@ def run(
 
 def _warn_stability(model, amps, fr, settings) -> None:
     """Say before a long run which points explicit RK4 cannot integrate well at this N_h."""
-    from .sweep import RK4_REFUSE_AMPLIFICATION, RK4_STABILITY_LIMIT, _rk4_stability, batch_grid  # noqa: PLC0415
+    from .sweep import RK4_REFUSE_AMPLIFICATION, _rk4_stability, batch_grid  # noqa: PLC0415
 
     try:
         amp, freq = batch_grid(amps, fr)
@@ -398,13 +398,14 @@ def _warn_stability(model, amps, fr, settings) -> None:
             lh, am = _rk4_stability(asm, prep, 1.0 / (freq * int(settings.points_per_period)))
     except (BushframeError, ArithmeticError, ValueError, np.linalg.LinAlgError):
         return
-    coarse = am > 1 + 1e-6
+    from .sweep import RK4_ACCURACY_LIMIT  # noqa: PLC0415
+    coarse = (am > 1 + 1e-6) | (lh > RK4_ACCURACY_LIMIT)
     if np.any(coarse):
         worst = int(np.nanargmax(lh))
-        need = int(np.ceil(settings.points_per_period * lh[worst] / (0.9 * RK4_STABILITY_LIMIT)))
+        need = int(np.ceil(settings.points_per_period * lh[worst] / (0.9 * RK4_ACCURACY_LIMIT)))
         refused = int(np.sum(am > RK4_REFUSE_AMPLIFICATION))
-        err.print(f"[yellow]warning:[/] {int(coarse.sum())} of {len(lh)} points have a time step beyond the RK4 "
-                  f"stability limit of the linearised network at --points-per-period {settings.points_per_period} "
+        err.print(f"[yellow]warning:[/] {int(coarse.sum())} of {len(lh)} points have a time step too coarse for "
+                  f"the fastest mode of the linearised network at --points-per-period {settings.points_per_period} "
                   f"(worst at {freq[worst]:g} Hz)"
                   + (f"; {refused} of them will be reported as not converged" if refused else "")
                   + f"; use --points-per-period {need} or more", markup=True)

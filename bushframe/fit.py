@@ -40,7 +40,6 @@ held there for the covariance and flagged.
 from __future__ import annotations
 
 import copy as _copy
-import inspect
 import json
 import math
 import time
@@ -52,7 +51,7 @@ import numpy as np
 
 from .errors import BushframeError, InputError, NetworkError
 from .model import Model
-from .parameters import amplitude_key
+from .parameters import Parameters, amplitude_key
 from .solvers.rk4gl import RK4GLSettings, solve_rk4gl
 
 __all__ = [
@@ -71,6 +70,7 @@ __all__ = [
     "static_stiffness",
     "fitted_model_text",
     "write_fit",
+    "fit_figure",
     "fit_figure_png",
     "FIT_METHODS",
 ]
@@ -315,10 +315,7 @@ class Evaluator:
             p = touched.get(name)
             if p is None:
                 p = touched[name] = _copy.deepcopy(self.base[name])
-            from .parameters import Parameters  # noqa: PLC0415
-
-            tmp = Parameters({name: p})
-            tmp.set_entry(key, float(v))
+            Parameters({name: p}).set_entry(key, float(v))
         for name, p in touched.items():
             vals[name] = p.evaluate(self.amp)
         return vals
@@ -1283,8 +1280,8 @@ def _network_to_data(model: Model) -> dict:
             "network": els, "excitation": {"node": net.excitation}, "solver": solver}
 
 
-def fit_figure(results: list, data=None, title: str | None = None, labels: list[str] | None = None,
-               styles: list[str] | None = None, measured=True):
+def fit_figure(results: list, title: str | None = None, labels: list[str] | None = None,
+               styles: list[str] | None = None):
     """|K| [N/mm] and loss angle [deg] of fitted models against the data: one column per amplitude.
 
     Parameters
@@ -1315,7 +1312,7 @@ def fit_figure(results: list, data=None, title: str | None = None, labels: list[
             K = r.K_model[sel][o]
             ok = r.converged[sel][o]
             Kp = np.where(ok, K, np.nan)
-            if measured and not drawn_meas:
+            if not drawn_meas:
                 Kd = r.K_meas[sel][o]
                 ax1.plot(f, np.abs(Kd) / 1e3, "x", color="k", ms=4, label="measurement")
                 ax2.plot(f, np.degrees(np.angle(Kd)), "x", color="k", ms=4)
@@ -1337,13 +1334,13 @@ def fit_figure(results: list, data=None, title: str | None = None, labels: list[
     return fig
 
 
-def fit_figure_png(results: list, data=None, title: str | None = None, labels=None, styles=None) -> bytes:
+def fit_figure_png(results: list, title: str | None = None, labels=None, styles=None) -> bytes:
     """:func:`fit_figure` as PNG bytes."""
     import io  # noqa: PLC0415
 
     import matplotlib.pyplot as plt  # noqa: PLC0415
 
-    fig = fit_figure(results, data, title, labels, styles)
+    fig = fit_figure(results, title, labels, styles)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)

@@ -39,7 +39,7 @@ from .solvers.rk4gl import RK4GLSettings, solve_rk4gl
 __all__ = ["SweepResult", "SweepInterrupted", "SweepMemoryError", "ChunkPlan", "run", "batch_grid",
            "METHODS", "estimate_memory", "plan_chunks", "check_settings", "default_settings",
            "VAPOUR_PRESSURE_PA", "MAX_ROWS", "available_memory", "rk4_stability", "RK4_STABILITY_LIMIT",
-           "RK4_REFUSE_AMPLIFICATION"]
+           "RK4_REFUSE_AMPLIFICATION", "RK4_ACCURACY_LIMIT"]
 
 METHODS = ("tf", "rk4gl", "hb")
 
@@ -431,6 +431,10 @@ RK4_STABILITY_LIMIT = 2.78
 RK4_REFUSE_AMPLIFICATION = 10.0
 
 
+#: |lambda h| above which RK4 resolves the fastest mode too coarsely for 1e-3 accuracy (error ~ (lambda h)^5 / 120).
+RK4_ACCURACY_LIMIT = 1.5
+
+
 def _rk4_amplification(z: np.ndarray) -> np.ndarray:
     """|R(z)| of classical RK4, ``R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24``."""
     return np.abs(1 + z * (1 + z * (0.5 + z * (1 / 6 + z / 24))))
@@ -761,8 +765,8 @@ def _stop_pool(ex) -> None:
 # ---------------------------------------------------------------------------
 
 def _n_h_needed(settings, lam_h: float) -> int:
-    """Steps per period that bring |lambda h| to 90 % of the RK4 real-axis limit."""
-    return int(np.ceil(int(settings.points_per_period) * lam_h / (0.9 * RK4_STABILITY_LIMIT)))
+    """Steps per period that bring |lambda h| to 90 % of :data:`RK4_ACCURACY_LIMIT` (stable and resolved)."""
+    return int(np.ceil(int(settings.points_per_period) * lam_h / (0.9 * RK4_ACCURACY_LIMIT)))
 
 
 def _postprocess(model: Model, method: str, settings, K, conv, diag, periods, vapour_pa: float):
@@ -804,10 +808,13 @@ def _postprocess(model: Model, method: str, settings, K, conv, diag, periods, va
                 warns[i].append(f"friction never slides: element {name!r} keeps |sigma v| <= {val[i]:.3g} < 1 "
                                 "over the period (it acts as a viscous damper mu*sigma)")
     if method == "rk4gl" and am is not None:
-        for i in np.flatnonzero(conv & (np.asarray(am, dtype=float) > 1 + 1e-6)):
-            warns[i].append(f"coarse time step: the fastest mode of the linearised network is beyond the RK4 "
-                            f"stability limit (|R(lambda h)| = {am[i]:.3g} > 1, |lambda h| = {lh[i]:.3g}); the result "
-                            f"may be inaccurate, check with --points-per-period {_n_h_needed(settings, lh[i])}")
+        coarse = conv & ((np.asarray(am, dtype=float) > 1 + 1e-6) | (np.asarray(lh, dtype=float) > RK4_ACCURACY_LIMIT))
+        for i in np.flatnonzero(coarse):
+            where = ("beyond the RK4 stability limit" if am[i] > 1 + 1e-6 else
+                     f"not resolved by the step (|lambda h| > {RK4_ACCURACY_LIMIT})")
+            warns[i].append(f"coarse time step: the fastest mode of the linearised network is {where} "
+                            f"(|lambda h| = {lh[i]:.3g}, |R(lambda h)| = {am[i]:.3g}); the result may be inaccurate "
+                            f"by 1e-3 or more, check with --points-per-period {_n_h_needed(settings, lh[i])}")
     if method == "rk4gl" and periods is not None:
         maxp = int(settings.max_periods)
         for i in np.flatnonzero(conv & (np.asarray(periods) >= maxp)):

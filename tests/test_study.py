@@ -10,7 +10,6 @@ from typer.testing import CliRunner
 
 from bushframe.cli import app
 from bushframe.errors import InputError
-from bushframe.fit import hb_available
 from bushframe.study import StudyOptions, find_models_dir, run_study
 
 ROOT = Path(__file__).resolve().parents[1]
