@@ -613,7 +613,15 @@ class Assembly:
         M, rhs, out, out_x = self.transfer_matrix(prep, s)
         if M.shape[1] == 0:
             return out_x
-        w = np.linalg.solve(M, rhs[..., None])[..., 0]
+        try:
+            w = np.linalg.solve(M, rhs[..., None])[..., 0]
+        except np.linalg.LinAlgError:  # an exactly singular row: NaN there, the others solved
+            w = np.full(rhs.shape, np.nan + 0j)
+            for b in range(M.shape[0]):
+                try:
+                    w[b] = np.linalg.solve(M[b], rhs[b])
+                except np.linalg.LinAlgError:
+                    pass
         return np.einsum("bi,bi->b", out, w) + out_x
 
 

@@ -29,6 +29,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+from .schema import SolverModel
 from .errors import BushframeError, InputError, PluginError
 
 __all__ = ["app", "main", "parse_freqs", "parse_amplitudes", "parse_size", "EXIT_OK", "EXIT_INTERNAL",
@@ -230,7 +231,7 @@ def _solver_settings(model, meth, points_per_period, max_periods, tolerance, his
         return default_settings(model, meth) if meth == "hb" else None
     opts = model.solver_options
     st = RK4GLSettings(
-        points_per_period=points_per_period if points_per_period is not None else opts.get("points_per_period", 512),
+        points_per_period=points_per_period if points_per_period is not None else opts.get("points_per_period", SolverModel.model_fields["points_per_period"].default),
         max_periods=max_periods if max_periods is not None else opts.get("max_periods", 400),
         tolerance=tolerance if tolerance is not None else opts.get("tolerance", 1e-3),
         history=history if history is not None else opts.get("history"))

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .schema import SolverModel
 from .errors import BushframeError, InputError
 from .model import Model
 from .solvers.rk4gl import RK4GLSettings, solve_rk4gl
@@ -181,7 +182,7 @@ def default_settings(model: Model, method: str):
     if method == "hb":
         from .solvers.hb import HBSettings  # noqa: PLC0415
         return HBSettings()
-    return RK4GLSettings(points_per_period=opts.get("points_per_period", 512),
+    return RK4GLSettings(points_per_period=opts.get("points_per_period", SolverModel.model_fields["points_per_period"].default),
                          max_periods=opts.get("max_periods", 400),
                          tolerance=opts.get("tolerance", 1e-3), history=opts.get("history"))
 

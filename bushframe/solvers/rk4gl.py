@@ -76,7 +76,7 @@ class RK4GLSettings:
         result to the Newton tolerance.
     """
 
-    points_per_period: int = 256
+    points_per_period: int = 512
     max_periods: int = 400
     tolerance: float = 1e-3
     history: int | None = None
