@@ -53,6 +53,7 @@ from .errors import BushframeError, InputError, NetworkError
 from .model import Model
 from .parameters import Parameters, amplitude_key
 from .solvers.rk4gl import RK4GLSettings, solve_rk4gl
+from .sweep import VAPOUR_PRESSURE_PA
 
 __all__ = [
     "FitParameter",
@@ -259,11 +260,14 @@ class EvalBatch:
     ok : bool ndarray (P, n)
     reason : object ndarray (P, n)
         '' or why a point could not be evaluated.
+    min_pressure : ndarray (P, n)
+        Lowest node pressure over the period [Pa] (rk4gl, hb; NaN if unknown).
     """
 
     K: np.ndarray
     ok: np.ndarray
     reason: np.ndarray
+    min_pressure: np.ndarray
 
 
 class Evaluator:
@@ -335,8 +339,9 @@ class Evaluator:
         K = np.zeros((P, n), dtype=complex)
         ok = np.zeros((P, n), dtype=bool)
         reason = np.full((P, n), "not evaluated", dtype=object)
+        pmin = np.full((P, n), np.nan)
         if P == 0:
-            return EvalBatch(K, ok, reason)
+            return EvalBatch(K, ok, reason, pmin)
         idx = [np.arange(n) if rows is None or rows[i] is None else np.asarray(rows[i], dtype=int)
                for i in range(P)]
         vals = [self.values_for(s) for s in sets]
@@ -357,27 +362,29 @@ class Evaluator:
         if good:
             amp = np.concatenate([self.amp[idx[i]] for i in good])
             freq = np.concatenate([self.freq[idx[i]] for i in good])
-            Kf, okf, rf = self._solve(prep, amp, freq)
+            Kf, okf, rf, pf = self._solve(prep, amp, freq)
             off = 0
             for i in good:
                 m = idx[i].size
                 K[i, idx[i]] = Kf[off:off + m]
                 ok[i, idx[i]] = okf[off:off + m]
                 reason[i, idx[i]] = rf[off:off + m]
+                pmin[i, idx[i]] = pf[off:off + m]
                 off += m
         self.n_sets += P
         K[~ok] = 0.0
-        return EvalBatch(K, ok, reason)
+        return EvalBatch(K, ok, reason, pmin)
 
     def _prepare(self, vals: list[dict], idx: list[np.ndarray]):
         stacked = {k: np.concatenate([v[k][i] for v, i in zip(vals, idx)]) for k in vals[0]}
         return self.asm.prepare(stacked, int(sum(i.size for i in idx)))
 
     def _solve(self, prep, amp: np.ndarray, freq: np.ndarray):
-        """K [N/m], ok and reason of every row of one batch (rows: parameter set x point)."""
+        """K [N/m], ok, reason and minimum pressure [Pa] of every row of one batch (rows: set x point)."""
         B = amp.size
         t0 = time.perf_counter()
         reason = np.full(B, "", dtype=object)
+        pmin = np.full(B, np.nan)
         try:
             if self.method == "tf":
                 with np.errstate(all="ignore"):
@@ -392,15 +399,19 @@ class Evaluator:
                     res = solve_rk4gl(self.asm, prep, freq, amp, self.settings)
                 K, ok = res.K, np.asarray(res.converged, dtype=bool)
                 reason[:] = np.asarray(res.reason, dtype=object)
+                if res.min_pressure is not None:
+                    pmin[:] = res.min_pressure
             else:
                 from .solvers.hb import solve_hb  # noqa: PLC0415
 
                 with np.errstate(all="ignore"):
                     res = solve_hb(self.asm, prep, freq, amp, settings=self.settings)
                 K, ok = np.asarray(res.K), np.asarray(res.converged, dtype=bool)
-                r = (getattr(res, "diagnostics", None) or {}).get("reason")
-                if r is not None:
-                    reason[:] = np.asarray(r, dtype=object)
+                diag = getattr(res, "diagnostics", None) or {}
+                if diag.get("reason") is not None:
+                    reason[:] = np.asarray(diag["reason"], dtype=object)
+                if diag.get("min_pressure_pa") is not None:
+                    pmin[:] = diag["min_pressure_pa"]
                 reason[~ok & (reason == "")] = "harmonic balance did not converge"
         except NetworkError as exc:   # e.g. no consistent rest state for some set
             K = np.full(B, np.nan + 0j)
@@ -411,7 +422,7 @@ class Evaluator:
         K = np.asarray(K, dtype=complex)
         ok = ok & np.isfinite(K)
         reason[ok] = ""
-        return K, ok, reason
+        return K, ok, reason, pmin
 
 
 def _first_line(exc: Exception) -> str:
@@ -509,6 +520,12 @@ class FitResult:
     notes : list of str
     settings : dict
         Solver and fitter settings used.
+    data_source : str
+        The data file.
+    min_pressure_pa : ndarray (n,), optional
+        Lowest node pressure over the period of each fitted point [Pa] (rk4gl,
+        hb; NaN if unknown). With absolute pressures, values below the vapour
+        pressure mean the fitted model cavitates there (not modelled).
     """
 
     model: Model
@@ -539,6 +556,17 @@ class FitResult:
     notes: list = field(default_factory=list)
     settings: dict = field(default_factory=dict)
     data_source: str = ""
+    min_pressure_pa: np.ndarray | None = None
+
+    def min_pressure_by_amplitude(self) -> dict:
+        """Amplitude [m] -> lowest node pressure over its converged points [Pa] (None if unknown)."""
+        out = {}
+        for a in self.rms:
+            sel = np.isclose(self.amplitude_m, a, rtol=1e-9, atol=0) & self.converged
+            p = self.min_pressure_pa[sel] if self.min_pressure_pa is not None else np.zeros(0)
+            p = p[np.isfinite(p)]
+            out[a] = float(p.min()) if p.size else None
+        return out
 
     @property
     def keys(self) -> list[str]:
@@ -565,6 +593,8 @@ class FitResult:
             pt = {"amplitude_pp_mm": self.amplitude_m[i] * 1e3, "frequency_hz": self.frequency_hz[i],
                   "k_meas_real_n_per_m": self.K_meas[i].real, "k_meas_imag_n_per_m": self.K_meas[i].imag,
                   "converged": bool(self.converged[i])}
+            if self.min_pressure_pa is not None and np.isfinite(self.min_pressure_pa[i]):
+                pt["min_pressure_pa"] = float(self.min_pressure_pa[i])
             if self.converged[i]:
                 K = complex(self.K_model[i])
                 pt.update(k_model_real_n_per_m=K.real, k_model_imag_n_per_m=K.imag,
@@ -592,6 +622,8 @@ class FitResult:
             "residual_std": self.residual_std,
             "rms_error": {amplitude_key(a): v for a, v in self.rms.items()},
             "rms_error_start": {amplitude_key(a): v for a, v in self.rms_start.items()},
+            "min_pressure_pa": {amplitude_key(a): v for a, v in self.min_pressure_by_amplitude().items()},
+            "pressure_datum": self.model.pressure_datum,
             "parameters": {k: {"value": p.value, "start": p.start, "stderr": p.stderr,
                                "relative_stderr": p.relative_stderr, "unit_of_file": p.unit,
                                "min": p.min, "max": p.max, "scaling": p.transform,
@@ -785,7 +817,7 @@ class _Problem:
             return self.cache[1]
         b = self.ev.evaluate(self.sets([u]))
         r = self.residual_of(b.K[0], b.ok[0])
-        self.cache = (u.copy(), r, b.K[0], b.ok[0], b.reason[0])
+        self.cache = (u.copy(), r, b.K[0], b.ok[0], b.reason[0], b.min_pressure[0])
         self.nfev += 1
         if self.progress is not None:
             self.progress({"event": "residual", "nfev": self.nfev, "cost": 0.5 * float(r @ r),
@@ -865,7 +897,7 @@ def fit(model: Model, data, *, vary=None, per_amplitude: bool = False, method: s
         settings=None,
         max_nfev: int | None = None, K0: float | None = None, amplitudes=None,
         diff_step: float | None = None, rcond: float | None = None, final_jacobian: str = "central",
-        xtol: float = 1e-10, ftol: float = 1e-10, progress=None) -> FitResult | PerAmplitudeFit:
+        xtol: float | None = None, ftol: float | None = None, progress=None) -> FitResult | PerAmplitudeFit:
     """Fit the free parameters of ``model`` to measured dynamic stiffness.
 
     Parameters
@@ -885,7 +917,7 @@ def fit(model: Model, data, *, vary=None, per_amplitude: bool = False, method: s
     settings : RK4GLSettings or HBSettings, optional
         Settings of the rk4gl or hb solver; default :func:`default_settings`.
     max_nfev : int, optional
-        Most residual evaluations per fit (default 100 x (n + 1) for tf, 30 for the others).
+        Most residual evaluations per fit (default 100 x (n + 1) for tf, 100 for the others).
     K0 : float, optional
         Static stiffness for the residual and the RMS error [N/m]; default
         the data set's ``K0``, else the model's ``k_r``.
@@ -895,6 +927,10 @@ def fit(model: Model, data, *, vary=None, per_amplitude: bool = False, method: s
         Finite-difference step in scaled units (relative) for the LM Jacobian.
     rcond : float, optional
         Relative singular value below which a direction is non-identifiable.
+    xtol, ftol : float, optional
+        Termination tolerances of ``scipy.optimize.least_squares`` on the
+        scaled step and the relative cost change; default 1e-10 for tf and
+        1e-8 for rk4gl and hb (whose K carry solver errors of order 1e-5).
     final_jacobian : {"central", "last"}
         Jacobian for the uncertainty analysis: a central-difference one at the
         solution (one more batched evaluation of 2n sets), or the last LM one.
@@ -931,6 +967,9 @@ def fit(model: Model, data, *, vary=None, per_amplitude: bool = False, method: s
     K0v = static_stiffness(model, data, K0)
     settings = settings if settings is not None else default_settings(model, method)
     _check_settings(method, settings)
+    tol = 1e-10 if method == "tf" else 1e-8
+    xtol = tol if xtol is None else xtol
+    ftol = tol if ftol is None else ftol
     if per_amplitude:
         t0 = time.perf_counter()
         results = {}
@@ -1018,7 +1057,7 @@ def _fit_one(model, data, free, method, settings, max_nfev, K0, diff_step, rcond
     K_start = c[2].copy()
     rms_start = rms_by_amplitude(amp, K_start, Km, K0)
     if max_nfev is None:
-        max_nfev = 100 * (len(keys) + 1) if method == "tf" else 30
+        max_nfev = 100 * (len(keys) + 1) if method == "tf" else 100
     finite_bounds = np.isfinite(lo_u).any() or np.isfinite(hi_u).any()
     solver = "trf" if finite_bounds or r0.size < len(keys) else "lm"
     with warnings.catch_warnings():
@@ -1027,7 +1066,7 @@ def _fit_one(model, data, free, method, settings, max_nfev, K0, diff_step, rcond
                             method=solver, x_scale=1.0, max_nfev=max_nfev, xtol=xtol, ftol=ftol, gtol=1e-12)
     u = opt.x
     r = prob.fun(u)
-    _, _, K_fit, ok_fit, reason_fit = prob.cache
+    _, _, K_fit, ok_fit, reason_fit, pmin_fit = prob.cache
     x = scl.to_x(u)
     # snap values that round-off pushed outside the bounds
     x = np.clip(x, scl.lo, scl.hi)
@@ -1059,14 +1098,20 @@ def _fit_one(model, data, free, method, settings, max_nfev, K0, diff_step, rcond
     for j, k in enumerate(keys):
         if at_bound[j]:
             notes.append(f"{k} ended on its {at_bound[j]} bound ({x[j]:.6g}); held there for the uncertainty")
+    if model.pressure_datum == "absolute" and np.any(ok_fit & (pmin_fit < VAPOUR_PRESSURE_PA)):
+        low = ok_fit & (pmin_fit < VAPOUR_PRESSURE_PA)
+        amps_low = ", ".join(amplitude_key(a) for a in _distinct(amp[low]))
+        notes.append(f"cavitation: at {int(low.sum())} fitted point(s) ({amps_low}) the chamber absolute pressure "
+                     f"falls below the vapour pressure {VAPOUR_PRESSURE_PA / 1e3:g} kPa (lowest "
+                     f"{np.nanmin(pmin_fit[low]) / 1e3:.3g} kPa); the model has no cavitation")
     n_bad = int(np.sum(~ok_fit))
     success = bool(opt.success) and n_bad == 0
     message = str(opt.message)
     if n_bad:
         message += f"; {n_bad} model point(s) did not converge at the solution"
     dof = max(r.size - int(np.sum(ident & np.array([b is None for b in at_bound]))), 1)
-    sett = {"solver": solver, "max_nfev": max_nfev, "diff_step": h_lm, "final_diff_step": h_final,
-            "rcond": rc, "free": keys}
+    sett = {"solver": solver, "max_nfev": max_nfev, "xtol": xtol, "ftol": ftol, "diff_step": h_lm,
+            "final_diff_step": h_final, "rcond": rc, "free": keys}
     if method == "rk4gl":
         sett.update(points_per_period=settings.points_per_period, max_periods=settings.max_periods,
                     tolerance=settings.tolerance, history=settings.history)
@@ -1084,7 +1129,8 @@ def _fit_one(model, data, free, method, settings, max_nfev, K0, diff_step, rcond
         elapsed_s=time.perf_counter() - t0, success=success, message=message,
         cost=0.5 * float(np.sum(np.where(np.concatenate([ok_fit] * 2), r, 0.0) ** 2)),
         residual_std=float(np.sqrt(np.sum(r[np.concatenate([ok_fit] * 2)] ** 2) / dof)), singular_values=svals, non_identifiable=combos,
-        notes=notes, settings=sett, data_source=str(getattr(data, "source", "")))
+        notes=notes, settings=sett, data_source=str(getattr(data, "source", "")),
+        min_pressure_pa=np.asarray(pmin_fit, dtype=float).copy())
 
 
 def _uncertainty(J, r, u, scl: _Scaling, at_bound, rcond, ok):

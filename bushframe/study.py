@@ -83,7 +83,7 @@ class StudyOptions:
 
     freq_stride: int = 1
     linear_max_nfev: int | None = None
-    nonlinear_max_nfev: int | None = 40
+    nonlinear_max_nfev: int | None = 100
     points_per_period: int = 64
     tolerance: float = 1e-5
     trace_points_per_period: int = 256
@@ -109,7 +109,7 @@ class StudyResult:
     report : Path
         ``report.md``.
     elapsed_s : float
-        Wall time of the whole study [s].
+        Wall time of the whole study up to writing the report [s] (the figure in report.md).
     rms : dict of str to dict
         Model name -> amplitude [m] -> RMS error (eq. 13) [-].
     checks : dict of str to bool
@@ -573,7 +573,7 @@ def run_study(data, out_dir, *, quick: bool = False, method: str | None = None, 
     text = _report_text(measured, dset, opts, quick, nl_method, fits, rms, checks, timings, figures, iv0_dev,
                         harm, sens_notes, elapsed, mdir, out)
     atomic_write(report, text)
-    return StudyResult(report, time.perf_counter() - T0, rms, checks, fits, timings, figures, nl_method)
+    return StudyResult(report, elapsed, rms, checks, fits, timings, figures, nl_method)
 
 
 def _in_bounds(src: Model, dst: Model) -> bool:
@@ -664,6 +664,13 @@ def _report_text(measured, dset, opts, quick, nl_method, fits, rms, checks, timi
     if iv0_dev is not None:
         L.append(f"IV-0 with III's parameters differs from III by at most {100 * iv0_dev:.3g} % in |K - K_III|/|K_III| "
                  f"(the equivalent nonlinear spring reproduces the cubic compliance).")
+    L.append("\nLowest absolute chamber pressure over the period (fitted models; p0 = rest pressure). Below the "
+             "vapour pressure (2.3 kPa) a real bushing cavitates, which the models do not describe:\n")
+    L.append(f"| model | {head} |")
+    L.append(f"|{sep}|")
+    for n in ("III", "IV-1", "IV-2"):
+        pm = fits[n].min_pressure_by_amplitude()
+        L.append(f"| {n} | " + " | ".join("-" if pm.get(a) is None else f"{pm[a] / 1e3:.1f} kPa" for a in amps) + " |")
     L.append("\n### Checks\n")
     for k, v in checks.items():
         L.append(f"- {k}: **{'yes' if v else 'no'}**")

@@ -272,10 +272,10 @@ def test_unevaluable_start_is_an_input_error(monkeypatch):
     orig = fitmod.Evaluator._solve
 
     def failing(self, prep, amp, freq):
-        K, ok, reason = orig(self, prep, amp, freq)
+        K, ok, reason, pmin = orig(self, prep, amp, freq)
         ok[0] = False
         reason[0] = "no steady state within 3 periods"
-        return K, ok, reason
+        return K, ok, reason, pmin
 
     monkeypatch.setattr(fitmod.Evaluator, "_solve", failing)
     with pytest.raises(InputError, match=r"cannot be evaluated .* 1 mm 1 Hz: no steady state"):
@@ -423,3 +423,19 @@ def test_table_entries_perturbed_only_at_their_amplitudes(monkeypatch):
     for k, v in {"A_x@0.1mm": 3.0e-3, "A_x@0.5mm": 3.2e-3, "A_x@1mm": 3.06e-3, "A_x@2mm": 3.4e-3}.items():
         assert res.values[k] == pytest.approx(v, rel=0.02), k
         assert res.parameters[k].stderr is not None
+
+
+@pytest.mark.skipif(not hb_available(), reason="bushframe.solvers.hb not available")
+def test_min_pressure_reported_for_nonlinear_fit(tmp_path):
+    m = load_model(MODELS / "IV-1.yaml")
+    data = MeasuredData([2e-3, 2e-3, 2e-3], [5.0, 10.0, 20.0], [1.4e6 + 1e5j, 2.3e6 + 1.2e6j, 3.1e6 + 1e6j],
+                        K0=1.2e6)
+    res = fit(m, data, vary=["k_r"], method="hb", max_nfev=3, final_jacobian="last")
+    p = res.min_pressure_by_amplitude()[2e-3]
+    assert p is not None and p < m.parameters["p0"].value   # absolute pressure, dips below the rest value
+    write_fit(res, tmp_path, plot=False)
+    rec = json.loads((tmp_path / "fit.json").read_text())
+    assert rec["min_pressure_pa"]["2mm"] == pytest.approx(p)
+    assert all("min_pressure_pa" in pt for pt in rec["points"])
+    if p < 2.3e3:
+        assert any(n.startswith("cavitation") for n in res.notes)
