@@ -10,7 +10,10 @@ from bushframe.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "data" / "measured_dynamic_stiffness.csv"
-SHARED = Path("/work/shared/data/measured_dynamic_stiffness.csv")
+# CI lays shared/ beside the clone; the development machines have it at /work/shared
+SHARED = next((p for p in (Path(__file__).resolve().parents[2] / "shared/data/measured_dynamic_stiffness.csv",
+                            Path("/work/shared/data/measured_dynamic_stiffness.csv")) if p.exists()),
+              Path("/work/shared/data/measured_dynamic_stiffness.csv"))
 ENG_HEADER = ",".join(ENGINEERING_COLUMNS)
 
 
