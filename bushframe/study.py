@@ -221,7 +221,7 @@ def _curve_from_fit(r) -> dict:
     return out
 
 
-def _spectra_figure(quantity: str, data, curves: list, title: str, fname_hint: str = ""):
+def _spectra_figure(quantity: str, data, curves: list, title: str):
     """One panel per amplitude of |K| [N/mm] (``quantity='magnitude'``) or loss angle [deg].
 
     ``curves``: list of (label, style, colour, {amplitude: (f, K)}).
@@ -255,7 +255,7 @@ def _spectra_figure(quantity: str, data, curves: list, title: str, fname_hint: s
     return fig
 
 
-def _sensitivity_figure(name: str, symbol: str, freqs, amps, K, labels, styles, title):
+def _sensitivity_figure(freqs, amps, K, labels, styles, title):
     """Figs. 6-9: (a, b) |K| at the two amplitudes, (c, d) loss angle; K shape (sets, amps, freqs)."""
     plt = _plt()
     fig, axes = plt.subplots(2, len(amps), figsize=(5.6 * len(amps), 7.0), squeeze=False)
@@ -526,7 +526,7 @@ def run_study(data, out_dir, *, quick: bool = False, method: str | None = None, 
             ax10[j].plot(np.append(y, y[0]) * 1e3, np.append(g, g[0]), styles10[tr_freq[i]], lw=1.5,
                          label=f"f = {tr_freq[i]:g} Hz")
         ax10[j].set_title(f"({chr(97 + j)}) {a * 1e3:g} mm peak-to-peak excitation")
-        ax10[j].set_xlabel(f"wall displacement y1 [mm]")
+        ax10[j].set_xlabel("wall displacement y1 [mm]")
         ax10[j].set_ylabel("chamber damping force g_c [N]")
         ax10[j].grid(True, alpha=0.3)
         ax10[j].legend(fontsize=8)
@@ -536,7 +536,7 @@ def run_study(data, out_dir, *, quick: bool = False, method: str | None = None, 
     timings["IV-1 time traces (rk4gl)"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    sens_amps = [a for a in (1.0e-4, 2.0e-3)]
+    sens_amps = [1.0e-4, 2.0e-3]
     sf = np.asarray(opts.sensitivity_freqs, float)
     A = np.repeat(sens_amps, sf.size)
     Fq = np.tile(sf, len(sens_amps))
@@ -558,7 +558,7 @@ def run_study(data, out_dir, *, quick: bool = False, method: str | None = None, 
         if nbad:
             sens_notes.append(f"Fig. {num}: {nbad} point(s) did not converge and are left out")
         fig(f"fig{num}", f"fig{num:02d}_sensitivity_{pname}.png", _sensitivity_figure(
-            pname, pname, sf, sens_amps, K, [f"baseline {pname} = {base:.4g}", lo_lab, hi_lab], [":", "-", "--"],
+            sf, sens_amps, K, [f"baseline {pname} = {base:.4g}", lo_lab, hi_lab], [":", "-", "--"],
             f"Fig. {num}. Effect of {pname} on model IV-1 (fitted) at 0.1 and 2.0 mm"))
     timings[f"IV-1 sensitivity, Figs. 6-9 ({nl_method}, 4 batched evaluations)"] = time.perf_counter() - t
 

@@ -17,6 +17,9 @@ from bushframe.solvers.rk4gl import RK4GLSettings, solve_rk4gl
 from bushframe.sweep import batch_grid, run
 from bushframe.yamlio import load_yaml
 
+#: HB resolution for the accuracy comparisons (the solver default k_tol = 1e-3 is tuned for speed)
+ACCURATE = HBSettings(k_tol=1e-5)
+
 from conftest import MODEL_DEFS
 
 AMPS_M = np.array([0.1, 0.5, 1.0, 2.0]) * 1e-3      # default sweep, peak-to-peak [m]
@@ -225,7 +228,7 @@ def test_IV1_agrees_with_rk4gl_and_gl_refinement_converges_to_hb():
     model = _iv1()
     asm, prep, freq, amp = _batch(model, amps=np.array([0.5, 2.0]) * 1e-3,
                                   freqs=np.array([3.0, 8.0, 12.0, 20.0, 35.0, 50.0]))
-    hb = solve_hb(asm, prep, freq, amp)
+    hb = solve_hb(asm, prep, freq, amp, ACCURATE)
     assert hb.converged.all()
     K = {}
     for N in (128, 256):
@@ -259,7 +262,7 @@ def test_IV1_full_sweep_agrees_with_rk4gl(values):
     """
     model = _iv1(values)
     asm, prep, freq, amp = _batch(model)
-    hb = solve_hb(asm, prep, freq, amp)
+    hb = solve_hb(asm, prep, freq, amp, ACCURATE)
     assert hb.converged.all()
     K = {}
     for N in (256, 512):
@@ -317,7 +320,7 @@ def test_IV0_equals_III():
     K = {}
     for name in ("III", "IV-0"):
         asm, prep, freq, amp = _batch(load_model(MODEL_DEFS / f"{name}.yaml"))
-        res = solve_hb(asm, prep, freq, amp)
+        res = solve_hb(asm, prep, freq, amp, ACCURATE)
         assert res.converged.all()
         K[name] = res.K
     assert np.max(_rel(K["IV-0"], K["III"])) < 1e-6
@@ -338,16 +341,16 @@ def test_non_convergence_is_reported():
 def test_continuation_rescues_rows_the_linear_start_cannot_reach():
     """With 4 Newton iterations the 2 mm rows fail from the linearised start, not from a neighbour."""
     asm, prep, freq, amp = _batch(_iv1(), amps=np.array([0.1e-3, 2.0e-3]), freqs=np.arange(1.0, 51.0, 2.0))
-    ref = solve_hb(asm, prep, freq, amp)
-    bare = solve_hb(asm, prep, freq, amp, HBSettings(max_iterations=4, continuation=False))
-    cont = solve_hb(asm, prep, freq, amp, HBSettings(max_iterations=4))
+    ref = solve_hb(asm, prep, freq, amp, ACCURATE)
+    bare = solve_hb(asm, prep, freq, amp, HBSettings(k_tol=1e-5, max_iterations=4, continuation=False))
+    cont = solve_hb(asm, prep, freq, amp, HBSettings(k_tol=1e-5, max_iterations=4))
     assert ref.converged.all() and not bare.converged.all() and cont.converged.all()
     assert np.max(_rel(cont.K, ref.K)) < 1e-9
 
 
 def test_unresolved_harmonics_are_reported():
     asm, prep, freq, amp = _batch(_iv1(), amps=np.array([2.0e-3]), freqs=np.array([30.0]))
-    res = solve_hb(asm, prep, freq, amp, HBSettings(max_samples=64))
+    res = solve_hb(asm, prep, freq, amp, HBSettings(k_tol=1e-5, max_samples=64))
     assert not res.converged[0] and np.isnan(res.K[0])
     assert "not resolved" in res.diagnostics["reason"][0] and "max_samples" in res.diagnostics["reason"][0]
     assert np.isfinite(res.diagnostics["K_last"][0])

@@ -10,28 +10,23 @@ from typer.testing import CliRunner
 
 from bushframe.cli import app
 from bushframe.errors import InputError
-from bushframe.study import StudyOptions, find_models_dir, run_study
+from bushframe.study import find_models_dir, run_study
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "data" / "measured_dynamic_stiffness.csv"
 
-#: Smaller than ``--quick``: 5 frequencies per amplitude, 1-2 free parameters per nonlinear model.
-TINY = dict(freq_stride=10, linear_max_nfev=100, nonlinear_max_nfev=2, points_per_period=32, tolerance=1e-4,
-            trace_points_per_period=32, sensitivity_freqs=np.array([8.0, 16.0]), final_jacobian="last",
-            nonlinear_vary={"III": ["k_r", "A_x"], "IV-1": ["k_r", "eta_c"], "IV-2": ["A_x"]})
-
-
 @pytest.fixture(scope="module")
-def tiny_study(tmp_path_factory):
+def quick_study(tmp_path_factory):
+    """``bushframe study --quick`` through its Python entry point (about 20 s)."""
     out = tmp_path_factory.mktemp("study")
-    res = run_study(EXAMPLE, out, options=StudyOptions(**TINY), quick=True)
+    res = run_study(EXAMPLE, out, quick=True)
     return out, res
 
 
-def test_study_writes_report_with_tables(tiny_study):
-    out, res = tiny_study
+def test_study_writes_report_with_tables(quick_study):
+    out, res = quick_study
     text = (out / "report.md").read_text()
-    for head in ("## Table 2.", "## Table 3.", "## Table 4.", "Whole study run time"):
+    for head in ("## Table 2.", "## Table 3.", "## Table 4.", "Whole study run time", "Quick mode"):
         assert head in text
     # Table 3: a row per quasi-linear model with four amplitudes and the mean
     row_I = re.search(r"^\| Model I \|(.*)\|$", text, re.M)
@@ -58,8 +53,8 @@ def test_study_writes_report_with_tables(tiny_study):
     assert res.elapsed_s > 0 and f"{res.elapsed_s:.1f} s" in text
 
 
-def test_study_numbers_are_consistent(tiny_study):
-    out, res = tiny_study
+def test_study_numbers_are_consistent(quick_study):
+    out, res = quick_study
     # IV-0 with III's parameters reproduces III (equivalent nonlinear spring)
     for a, v in res.rms["III"].items():
         assert res.rms["IV-0"][a] == pytest.approx(v, rel=2e-2)

@@ -97,7 +97,8 @@ class HBSettings:
         Largest ``H``.
     k_tol : float
         Relative change of ``K`` between consecutive refinements (of ``H`` or
-        of ``M``) below which a row is resolved [-].
+        of ``M``) below which a row is resolved [-]. The default 1e-3 gives
+        K to about 5e-4 (IV-1 sweep: 0.4 s); 1e-5 gives about 6e-6 (1.7 s).
     newton_tol : float
         Newton stops when the estimated error of the unknowns, relative to
         each variable's oscillation amplitude, is below this [-].
@@ -137,7 +138,7 @@ class HBSettings:
 
     harmonics: int = 8
     max_harmonics: int = 128
-    k_tol: float = 1e-5
+    k_tol: float = 1e-3
     newton_tol: float = 1e-9
     max_iterations: int = 40
     samples_per_harmonic: int = 4
