@@ -77,6 +77,7 @@ def fit_command(
     max_periods: Optional[int] = typer.Option(None, "--max-periods", help="RK4/GL periods at most"),
     no_plot: bool = typer.Option(False, "--no-plot", help="skip fit.png"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="on an internal error, print the traceback"),
 ):
     """Fit model parameters to measured dynamic stiffness (Levenberg-Marquardt, eq. 13 residual).
 
@@ -90,7 +91,7 @@ def fit_command(
 
       bushframe fit model_defs/IV-1.yaml --data examples/data/measured_dynamic_stiffness.csv --vary k_r,eta_c,mu_c
     """
-    from .cli import EXIT_INTERRUPT, EXIT_NOT_CONVERGED, _fail, err, parse_amplitudes  # noqa: PLC0415
+    from .cli import EXIT_INTERRUPT, EXIT_NOT_CONVERGED, _fail, _guard, err, parse_amplitudes  # noqa: PLC0415
     from .data import load_measured  # noqa: PLC0415
     from .errors import BushframeError, InputError  # noqa: PLC0415
     from .fit import PerAmplitudeFit, default_method, fit, hb_available, write_fit  # noqa: PLC0415
@@ -121,9 +122,10 @@ def fit_command(
         if not quiet:
             err.print(f"fitting model {model.name} ({model_file}) to {data} ({len(measured)} points), method {meth}"
                       + (", per amplitude" if per_amplitude else ""))
-        res = fit(model, measured, vary=names, per_amplitude=per_amplitude, method=meth, settings=settings,
-                  max_nfev=max_nfev, K0=K0, amplitudes=amps, progress=progress)
-        paths = write_fit(res, out_dir, plot=not no_plot)
+        with _guard(verbose):
+            res = fit(model, measured, vary=names, per_amplitude=per_amplitude, method=meth, settings=settings,
+                      max_nfev=max_nfev, K0=K0, amplitudes=amps, progress=progress)
+            paths = write_fit(res, out_dir, plot=not no_plot)
     except (BushframeError, KeyError) as exc:
         _fail(exc)
     except KeyboardInterrupt:
@@ -160,6 +162,7 @@ def study_command(
     models: Optional[Path] = typer.Option(None, "--models", help="folder with I.yaml ... IV-2.yaml "
                                                                  "(default: the shipped model_defs)"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="on an internal error, print the traceback"),
 ):
     """Reproduce the paper's model comparison on a data set: Tables 2-4 and Figs. 3-16 in OUT/report.md.
 
@@ -167,7 +170,7 @@ def study_command(
 
       bushframe study --data examples/data/measured_dynamic_stiffness.csv --out study
     """
-    from .cli import EXIT_INTERRUPT, _fail, err  # noqa: PLC0415
+    from .cli import EXIT_INTERRUPT, _fail, _guard, err  # noqa: PLC0415
     from .errors import BushframeError  # noqa: PLC0415
     from .study import run_study  # noqa: PLC0415
 
@@ -176,7 +179,8 @@ def study_command(
             err.print(msg)
 
     try:
-        res = run_study(data, out_dir, quick=quick, method=method, models_dir=models, log=log)
+        with _guard(verbose):
+            res = run_study(data, out_dir, quick=quick, method=method, models_dir=models, log=log)
     except (BushframeError, KeyError) as exc:
         _fail(exc)
     except KeyboardInterrupt:
