@@ -367,12 +367,18 @@ def run(
         except SweepInterrupted as exc:
             p = exc.partial
             k = len(p.done_rows)
+            if k and not (partial_written and partial_written[-1] == k):
+                try:  # the points finished since the last chunk (atomic: a second Ctrl-C cannot truncate it)
+                    write_partial(p, model, out_dir, fmt=fmt, extra=extra)
+                    partial_written.append(k)
+                except (BushframeError, OSError, KeyboardInterrupt) as why:
+                    err.print(f"could not write the partial results: {why}")
             if k and partial_written and partial_written[-1] == k:
                 err.print(f"interrupted: {k} of {n_rows} points had finished; kept in "
                           f"{out_dir / f'stiffness.partial.{fmt}'} and {out_dir / 'run.partial.json'}; "
                           f"complete results in {out_dir} (if any) are unchanged")
             else:
-                err.print(f"interrupted before any chunk of points had finished; nothing written, "
+                err.print(f"interrupted before any point had finished; nothing written, "
                           f"complete results in {out_dir} (if any) are unchanged")
             raise typer.Exit(EXIT_INTERRUPT)
         paths = write_results(res, model, out_dir, data=measured, plot=not no_plot, extra=extra, fmt=fmt)

@@ -6,7 +6,7 @@ input file (file, line, column, or CSV row) and a hint on how to fix it.
 """
 from __future__ import annotations
 
-__all__ = ["BushframeError", "InputError", "NetworkError", "SolverError", "PluginError"]
+__all__ = ["BushframeError", "InputError", "NetworkError", "SolverError", "PluginError", "SolverInterrupted"]
 
 
 class BushframeError(Exception):
@@ -64,3 +64,27 @@ class SolverError(BushframeError):
 
 class PluginError(BushframeError):
     """An element plugin failed to load or breaks the plugin contract."""
+
+
+class SolverInterrupted(KeyboardInterrupt):
+    """Ctrl-C inside a batched solver; the rows it had finished are kept.
+
+    A subclass of :class:`KeyboardInterrupt`: code that does not handle it
+    stops as on any Ctrl-C. The sweep (:func:`bushframe.sweep.run`) turns it
+    into :class:`~bushframe.sweep.SweepInterrupted` with those rows in its
+    partial result.
+
+    Parameters
+    ----------
+    partial : object
+        The solver's result object (``TimeResult`` or ``HBResult``) as far as
+        it got; only the rows marked in ``done`` are meaningful.
+    done : bool ndarray (B,)
+        Rows whose outcome (converged or not, with its reason) was complete
+        when the interrupt arrived.
+    """
+
+    def __init__(self, partial, done):
+        super().__init__("solver interrupted")
+        self.partial = partial
+        self.done = done

@@ -28,12 +28,13 @@ import os
 import pickle
 import signal
 import time
+import warnings
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .schema import SolverModel
-from .errors import BushframeError, InputError
+from .errors import BushframeError, InputError, SolverInterrupted
 from .model import Model
 from .solvers.rk4gl import RK4GLSettings, solve_rk4gl
 
@@ -58,6 +59,9 @@ DEFAULT_CHUNK_ROWS = 1024
 #: Memory ceiling of one GL history engine (bushframe.gl.DEFAULT_MAX_BYTES) [bytes].
 _ENGINE_MAX_BYTES = 4 * 2**30
 
+#: Seconds the sweep waits, after Ctrl-C, for worker processes to hand back their finished rows.
+_INTERRUPT_GRACE_S = 10.0
+
 #: |sigma v| below which tanh friction is in its viscous (pre-sliding) range.
 _SLIDE_THRESHOLD = 1.0
 
@@ -76,6 +80,15 @@ class SweepInterrupted(KeyboardInterrupt):
     def __init__(self, partial: "SweepResult"):
         super().__init__("sweep interrupted")
         self.partial = partial
+
+
+class ChunkInterrupted(KeyboardInterrupt):
+    """Ctrl-C inside one chunk's solve: ``part`` is the chunk's outcome, ``done`` its finished rows."""
+
+    def __init__(self, part: tuple, done: np.ndarray):
+        super().__init__("chunk interrupted")
+        self.part = part
+        self.done = np.asarray(done, dtype=bool)
 
 
 @dataclass
@@ -417,7 +430,8 @@ def _friction_stats(model: Model, prep, traces: dict | None, B: int) -> dict[str
         tr = None if traces is None else traces.get(f"force[{name}]")
         if tr is not None and np.shape(tr)[0] == B:
             mu = np.asarray(prep.eparams[i]["mu"], dtype=float)
-            with np.errstate(all="ignore"):
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: not traced (interrupted)
                 ratio = np.nanmax(np.abs(np.asarray(tr, dtype=float)), axis=1) / mu
                 val = np.where(mu > 0, np.arctanh(np.clip(ratio, 0.0, 1.0 - 1e-16)), np.nan)
         out[name] = val
@@ -539,6 +553,7 @@ def _solve_chunk(model: Model, method: str, settings, amp, freq, progress=None):
     st = settings
     if friction and not user_traces and hasattr(settings, "traces"):
         st = replace(settings, traces=True)
+    cut = None  # rows finished when the solver was interrupted
     with np.errstate(all="ignore"):
         if method == "tf":
             return _tf_chunk(asm, prep, freq)
@@ -552,13 +567,18 @@ def _solve_chunk(model: Model, method: str, settings, amp, freq, progress=None):
                 stab = ampl = np.full(B, np.nan)
             try:
                 res = solve_rk4gl(asm, prep, freq, amp, st, progress=progress)
+            except SolverInterrupted as exc:
+                res, cut = exc.partial, exc.done
             except (BushframeError, KeyboardInterrupt, MemoryError):
                 raise
             except Exception:  # noqa: BLE001 - traces are only for the friction check: retry without
                 if st is settings:
                     raise
                 st = settings
-                res = solve_rk4gl(asm, prep, freq, amp, st, progress=progress)
+                try:
+                    res = solve_rk4gl(asm, prep, freq, amp, st, progress=progress)
+                except SolverInterrupted as exc:
+                    res, cut = exc.partial, exc.done
             diag = {"periods": np.asarray(res.periods), "change": np.asarray(res.change), "rk4_lambda_h": stab,
                     "rk4_amplification": ampl,
                     "min_pressure_pa": np.asarray(res.min_pressure),
@@ -578,13 +598,18 @@ def _solve_chunk(model: Model, method: str, settings, amp, freq, progress=None):
             from .solvers.hb import solve_hb  # noqa: PLC0415  (loaded on demand)
             try:
                 res = solve_hb(asm, prep, freq, amp, settings=st, progress=progress)
+            except SolverInterrupted as exc:
+                res, cut = exc.partial, exc.done
             except (BushframeError, KeyboardInterrupt, MemoryError):
                 raise
             except Exception:  # noqa: BLE001 - as above
                 if st is settings:
                     raise
                 st = settings
-                res = solve_hb(asm, prep, freq, amp, settings=st, progress=progress)
+                try:
+                    res = solve_hb(asm, prep, freq, amp, settings=st, progress=progress)
+                except SolverInterrupted as exc:
+                    res, cut = exc.partial, exc.done
             K, conv = np.asarray(res.K), np.asarray(res.converged)
             diag = {k: (np.asarray(v) if not isinstance(v, np.ndarray) else v)
                     for k, v in res.diagnostics.items()}
@@ -597,6 +622,8 @@ def _solve_chunk(model: Model, method: str, settings, amp, freq, progress=None):
             diag["friction_max_sigma_v"] = _friction_stats(model, prep, traces, B)
         if not user_traces:
             traces = None
+    if cut is not None:
+        raise ChunkInterrupted((K, conv, diag, info, traces, periods), cut)
     return K, conv, diag, info, traces, periods
 
 
@@ -636,9 +663,22 @@ def _solve_robust(model: Model, method: str, settings, amp, freq, progress=None,
             return _failed_chunk(n, why)
         budget[0] -= 2
         mid = n // 2
-        parts = [_solve_robust(model, method, settings, amp[s], freq[s], None, budget)
-                 for s in (slice(0, mid), slice(mid, n))]
-        return _merge_parts(parts, [np.arange(mid), np.arange(mid, n)], n)
+        halves = [np.arange(mid), np.arange(mid, n)]
+        parts: list = []
+        for ix in halves:
+            try:
+                parts.append(_solve_robust(model, method, settings, amp[ix], freq[ix], None, budget))
+            except KeyboardInterrupt as stop:  # keep the half (and the rows of this half) already finished
+                done = np.zeros(n, dtype=bool)
+                for j in range(len(parts)):
+                    done[halves[j]] = True
+                if isinstance(stop, ChunkInterrupted):
+                    parts.append(stop.part)
+                    done[ix] = stop.done
+                elif not parts:
+                    raise
+                raise ChunkInterrupted(_merge_parts(parts, halves[:len(parts)], n), done) from None
+        return _merge_parts(parts, halves, n)
 
 
 def _blank(v: np.ndarray, n: int) -> np.ndarray:
@@ -728,11 +768,20 @@ _WORKER: dict = {}
 
 def _worker_init(payload: bytes, queue) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops the workers
+    if hasattr(signal, "SIGTERM"):  # the parent stops workers with SIGTERM: die quietly, whatever it installed
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
     _WORKER["args"] = pickle.loads(payload)
     _WORKER["queue"] = queue
 
 
 def _worker_chunk(k: int, amp, freq):
+    """Solve one chunk in a worker: ``(part, None)``, or ``(part, done)`` when interrupted.
+
+    SIGINT is ignored while the worker waits for work and raises
+    KeyboardInterrupt while it solves, so that an interrupt (Ctrl-C in the
+    terminal, or the parent's :func:`_interrupt_workers`) returns the rows the
+    chunk had finished instead of losing them.
+    """
     model, method, settings = _WORKER["args"]
     queue = _WORKER["queue"]
 
@@ -742,7 +791,26 @@ def _worker_chunk(k: int, amp, freq):
         except Exception:  # noqa: BLE001 - progress is best effort
             pass
 
-    return _timed(model, method, settings, amp, freq, progress)
+    n = len(amp)
+    try:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        try:
+            return _timed(model, method, settings, amp, freq, progress), None
+        finally:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ChunkInterrupted as stop:
+        return stop.part, stop.done
+    except KeyboardInterrupt:  # before the solver started, or after it had finished everything
+        return _failed_chunk(n, "interrupted before this point finished"), np.zeros(n, dtype=bool)
+
+
+def _interrupt_workers(ex) -> None:
+    """Send SIGINT to the worker processes (those solving a chunk hand back its finished rows)."""
+    for p in list(getattr(ex, "_processes", {}).values()):  # no public API before Python 3.14
+        try:
+            os.kill(p.pid, signal.SIGINT)
+        except Exception:  # noqa: BLE001 - already gone
+            pass
 
 
 def _stop_pool(ex) -> None:
@@ -947,7 +1015,13 @@ def run(model: Model, amplitudes_m, freqs_hz, method: str | None = None,
                 if progress is not None:
                     off = int(done.sum())
                     prog = (lambda d_, t_, off=off: progress(off + d_, n))
-                absorb(idx, _timed(model, method, settings, amp[idx], freq[idx], prog))
+                try:
+                    part = _timed(model, method, settings, amp[idx], freq[idx], prog)
+                except ChunkInterrupted as stop:  # the rows this chunk had finished are kept
+                    absorb(idx, stop.part)
+                    done[idx[~stop.done]] = False
+                    raise SweepInterrupted(snapshot()) from None
+                absorb(idx, part)
                 if progress is not None:
                     progress(int(done.sum()), n)
                 if on_chunk is not None and not np.all(done):
@@ -977,11 +1051,15 @@ def _run_pool(model, method, settings, amp, freq, plan, progress, absorb, done, 
     ex = cf.ProcessPoolExecutor(max_workers=plan.jobs, mp_context=ctx, initializer=_worker_init,
                                 initargs=(payload, q))
     running: dict[int, int] = {}
+    futs: dict = {}
+    pending: set = set()  # futures whose result has not been absorbed yet
     try:
-        futs = {ex.submit(_worker_chunk, k, amp[idx], freq[idx]): k for k, idx in enumerate(plan.chunks)}
-        pending = set(futs)
+        for k, idx in enumerate(plan.chunks):
+            fut = ex.submit(_worker_chunk, k, amp[idx], freq[idx])
+            futs[fut] = k
+            pending.add(fut)
         while pending:
-            finished, pending = cf.wait(pending, timeout=0.25, return_when=cf.FIRST_COMPLETED)
+            finished, _ = cf.wait(pending, timeout=0.25, return_when=cf.FIRST_COMPLETED)
             while True:
                 try:
                     k, d_, _t = q.get_nowait()
@@ -991,19 +1069,47 @@ def _run_pool(model, method, settings, amp, freq, plan, progress, absorb, done, 
             for fut in finished:
                 k = futs[fut]
                 try:
-                    part = fut.result()
+                    part, cut = fut.result()
                 except cf.process.BrokenProcessPool as exc:
                     raise MemoryError(f"a worker process died ({exc}); out of memory?") from None
                 except (BushframeError, MemoryError, KeyboardInterrupt):
                     raise
                 except Exception as exc:  # noqa: BLE001 - e.g. unpicklable result
-                    part = _failed_chunk(len(plan.chunks[k]), f"worker error: {type(exc).__name__}: {exc}")
+                    part, cut = _failed_chunk(len(plan.chunks[k]), f"worker error: {type(exc).__name__}: {exc}"), None
                 absorb(plan.chunks[k], part)
+                pending.discard(fut)
                 running.pop(k, None)
+                if cut is not None:  # a worker got SIGINT (Ctrl-C reaches the whole process group)
+                    done[plan.chunks[k][~cut]] = False
+                    raise KeyboardInterrupt
                 if after_chunk is not None and not np.all(done):
                     after_chunk()
             if progress is not None:
                 progress(int(done.sum()) + sum(running.values()), n)
+    except KeyboardInterrupt:
+        # collect the finished rows of the chunks in flight, then stop the workers
+        try:
+            for fut in pending:
+                fut.cancel()  # chunks not handed to a worker yet
+            inflight = {f for f in pending if not f.cancelled()}
+            deadline = time.monotonic() + _INTERRUPT_GRACE_S
+            while inflight and time.monotonic() < deadline:
+                _interrupt_workers(ex)  # again each round: a worker may have taken up a queued chunk
+                left, inflight = cf.wait(inflight, timeout=0.5, return_when=cf.FIRST_COMPLETED)
+                for fut in left:
+                    k = futs[fut]
+                    try:
+                        part, cut = fut.result()
+                    except Exception:  # noqa: BLE001 - a chunk that cannot be collected is dropped
+                        continue
+                    absorb(plan.chunks[k], part)
+                    if cut is not None:
+                        done[plan.chunks[k][~cut]] = False
+        except KeyboardInterrupt:  # a second Ctrl-C: stop now
+            pass
+        finally:
+            _stop_pool(ex)
+        raise
     except BaseException:
         _stop_pool(ex)
         raise

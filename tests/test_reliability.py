@@ -454,7 +454,12 @@ def test_interrupt_keeps_previous_output_and_writes_partial(tmp_path, monkeypatc
 
 
 def test_interrupt_from_progress_callback_api(monkeypatch):
-    """KeyboardInterrupt raised from the progress callback: SweepInterrupted with whole chunks only."""
+    """KeyboardInterrupt raised from the progress callback: SweepInterrupted keeping every finished row.
+
+    Three chunks of three rows: whole chunks are kept, and so are the rows
+    the interrupted chunk had finished (tests/test_interrupt.py checks the
+    values against an uninterrupted run).
+    """
     m = load_model(MODEL_DEFS / "II.yaml")
     seen = []
 
@@ -467,8 +472,9 @@ def test_interrupt_from_progress_callback_api(monkeypatch):
         run(m, [1e-3], np.arange(2.0, 14.0), "rk4gl", RK4GLSettings(points_per_period=32), progress=progress,
             chunk_rows=3)
     p = exc.value.partial
-    assert not p.complete and len(p.done_rows) % 3 == 0 and len(p.done_rows) >= 3
+    assert not p.complete and 6 <= len(p.done_rows) < 12
     assert np.all(p.converged[p.done_rows]) and not np.any(p.converged[~p.done])
+    assert np.all(np.isfinite(p.K[p.done_rows])) and np.all(np.isnan(p.K[~p.done]))
 
 
 def test_interrupt_before_first_chunk_writes_nothing(tmp_path, monkeypatch):
@@ -476,7 +482,7 @@ def test_interrupt_before_first_chunk_writes_nothing(tmp_path, monkeypatch):
     _interrupt_on_call(monkeypatch, 0)
     res = cli("run", MODEL_DEFS / "II.yaml", "--method", "rk4gl", "--points-per-period", "32", "--freqs", "5",
               "--out", out)
-    assert res.exit_code == 130 and "before any chunk" in res.output
+    assert res.exit_code == 130 and "before any point" in res.output
     assert not any(out.iterdir())
 
 

@@ -79,6 +79,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from ..assembler import Assembly, Prepared
+from ..errors import SolverInterrupted
 
 __all__ = ["HBSettings", "HBResult", "solve_hb"]
 
@@ -1527,6 +1528,13 @@ def solve_hb(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSetti
     HBResult
         ``K`` [N/m] (NaN where not converged), ``converged``, per-row
         ``diagnostics``, ``settings`` and, on request, ``traces``.
+
+    Raises
+    ------
+    SolverInterrupted
+        On Ctrl-C (KeyboardInterrupt, also from ``progress``), carrying the
+        partial :class:`HBResult` (no traces) and the mask of the rows that
+        had finished.
     """
     st_ = settings or HBSettings()
     with _blas_threads(st_.blas_threads):
@@ -1582,65 +1590,78 @@ def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, st_: HBSettings, pr
     kind = np.array([""] * B, dtype=object)
     dk_of = {"H": np.full(B, np.nan), "M": np.full(B, np.nan)}
     finished = np.zeros(B, dtype=bool)
-    while not np.all(finished):
-        pend = np.flatnonzero(~finished)
-        for H, M in sorted(set(zip(lvH[pend].tolist(), lvM[pend].tolist()))):
-            g = pend[(lvH[pend] == H) & (lvM[pend] == M)]
-            rows = rows_all.take(g)
-            Z = np.stack([Zr[b] for b in g])
-            Y = np.stack([Yr[b] for b in g])
-            Z, Y, ok, its, res, why, FT, pm = hb.newton(rows, Z, Y, H, st_.max_iterations)
-            iters[g] += its
-            if st_.continuation and np.all(first[g]) and np.any(ok) and not np.all(ok):
-                Z, Y, ok, its2, res, why, FT, pm = _continuation(hb, rows, Z, Y, ok, res, why, FT, pm, H, freq[g])
-                iters[g] += its2
-            K, rt = _stiffness(np.where(ok[:, None], FT, 0.0), rows.amp)
-            for q, b in enumerate(g):
-                Hused[b], Mused[b], resid[b] = H, M, res[q]
-                if not ok[q]:
-                    reason[b] = why[q] or "Newton failed"
-                    finished[b] = True
-                    continue
-                Zr[b], Yr[b] = Z[q], Y[q]
-                ratio[b], pmin[b] = rt[q], pm[q]
-                dk = np.abs(K[q] - K_last[b]) / max(abs(K[q]), 1e-300)
-                K_last[b] = K[q]
-                if not first[b]:
-                    kchange[b] = dk
-                    if kind[b] == "M":
-                        mres[b] = dk < st_.k_tol
-                        dk_of["M"][b] = dk
-                    else:
-                        hres[b] = dk < st_.k_tol
-                        dk_of["H"][b] = dk
-                first[b] = False
-                nxt = _next_level(mres[b], hres[b], H, M)
-                if nxt == "done":
-                    K_out[b], conv[b], finished[b] = K[q], True, True
-                    final[b] = (Z[q], Y[q])
-                    continue
-                if nxt == "H":
-                    H2, M2 = 2 * H, M
-                    while M2 < max(int(st_.samples_per_harmonic) * H2, 2 * H2 + 2):
-                        M2 *= 2
-                else:
-                    H2, M2 = H, 2 * M
-                if H2 > Hmax or M2 > Mmax:
+    try:
+        while not np.all(finished):
+            pend = np.flatnonzero(~finished)
+            for H, M in sorted(set(zip(lvH[pend].tolist(), lvM[pend].tolist()))):
+                g = pend[(lvH[pend] == H) & (lvM[pend] == M)]
+                rows = rows_all.take(g)
+                Z = np.stack([Zr[b] for b in g])
+                Y = np.stack([Yr[b] for b in g])
+                Z, Y, ok, its, res, why, FT, pm = hb.newton(rows, Z, Y, H, st_.max_iterations)
+                iters[g] += its
+                if st_.continuation and np.all(first[g]) and np.any(ok) and not np.all(ok):
+                    Z, Y, ok, its2, res, why, FT, pm = _continuation(hb, rows, Z, Y, ok, res, why, FT, pm, H, freq[g])
+                    iters[g] += its2
+                K, rt = _stiffness(np.where(ok[:, None], FT, 0.0), rows.amp)
+                for q, b in enumerate(g):
+                    Hused[b], Mused[b], resid[b] = H, M, res[q]
+                    if not ok[q]:
+                        reason[b] = why[q] or "Newton failed"
+                        finished[b] = True
+                        continue
+                    Zr[b], Yr[b] = Z[q], Y[q]
+                    ratio[b], pmin[b] = rt[q], pm[q]
+                    dk = np.abs(K[q] - K_last[b]) / max(abs(K[q]), 1e-300)
+                    K_last[b] = K[q]
+                    if not first[b]:
+                        kchange[b] = dk
+                        if kind[b] == "M":
+                            mres[b] = dk < st_.k_tol
+                            dk_of["M"][b] = dk
+                        else:
+                            hres[b] = dk < st_.k_tol
+                            dk_of["H"][b] = dk
+                    first[b] = False
+                    nxt = _next_level(mres[b], hres[b], H, M)
+                    if nxt == "done":
+                        K_out[b], conv[b], finished[b] = K[q], True, True
+                        final[b] = (Z[q], Y[q])
+                        continue
                     if nxt == "H":
-                        what = (f"harmonics: K changed by {dk_of['H'][b]:.2g} (relative) between H = {H // 2} and "
-                                f"{H}" if np.isfinite(dk_of["H"][b]) else "harmonics: no check possible")
+                        H2, M2 = 2 * H, M
+                        while M2 < max(int(st_.samples_per_harmonic) * H2, 2 * H2 + 2):
+                            M2 *= 2
                     else:
-                        what = f"instants: K changed by {dk_of['M'][b]:.2g} (relative) between M = {M // 2} and {M}"
-                    lim = f"max_harmonics = {Hmax}" if H2 > Hmax else f"max_samples = {Mmax}"
-                    reason[b] = f"K not resolved to k_tol = {st_.k_tol:g} within {lim} ({what})"
-                    finished[b] = True
-                    continue
-                kind[b] = nxt
-                lvH[b], lvM[b] = H2, M2
-                Zr[b] = _pad(Z[q], H2)
-                Yr[b] = _resample(Y[q][None], M2)[0]
-        if progress is not None:
-            progress(int(np.count_nonzero(finished)), B)
+                        H2, M2 = H, 2 * M
+                    if H2 > Hmax or M2 > Mmax:
+                        if nxt == "H":
+                            what = (f"harmonics: K changed by {dk_of['H'][b]:.2g} (relative) between H = {H // 2} and "
+                                    f"{H}" if np.isfinite(dk_of["H"][b]) else "harmonics: no check possible")
+                        else:
+                            what = f"instants: K changed by {dk_of['M'][b]:.2g} (relative) between M = {M // 2} and {M}"
+                        lim = f"max_harmonics = {Hmax}" if H2 > Hmax else f"max_samples = {Mmax}"
+                        reason[b] = f"K not resolved to k_tol = {st_.k_tol:g} within {lim} ({what})"
+                        finished[b] = True
+                        continue
+                    kind[b] = nxt
+                    lvH[b], lvM[b] = H2, M2
+                    Zr[b] = _pad(Z[q], H2)
+                    Yr[b] = _resample(Y[q][None], M2)[0]
+            if progress is not None:
+                progress(int(np.count_nonzero(finished)), B)
+    except KeyboardInterrupt:
+        # Ctrl-C: hand back the rows that had finished (their K, converged and reason are final)
+        done = finished.copy()
+        K_out[~done] = np.nan
+        conv[~done] = False
+        reason[~done] = "interrupted before this point finished"
+        diagnostics = {"harmonics": Hused, "samples": Mused, "residual": resid, "reason": reason,
+                       "harmonic_ratio_2_5": ratio, "k_change": kchange, "iterations": iters,
+                       "min_pressure_pa": pmin, "K_last": K_last}
+        sdict = dict(asdict(st_))
+        sdict["elapsed_s"] = time.perf_counter() - t_start
+        raise SolverInterrupted(HBResult(K_out, conv, diagnostics, sdict, None), done) from None
 
     diagnostics = {"harmonics": Hused, "samples": Mused, "residual": resid, "reason": reason,
                    "harmonic_ratio_2_5": ratio, "k_change": kchange, "iterations": iters,

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..assembler import Assembly, Prepared
+from ..errors import SolverInterrupted
 from ..gl import HistoryMemoryError, gl_weights, make_history
 
 __all__ = ["RK4GLSettings", "TimeResult", "solve_rk4gl", "dft_first_harmonic", "history_tail_weight",
@@ -230,6 +231,16 @@ def solve_rk4gl(asm: Assembly, prep: Prepared, freq_hz: np.ndarray, amp_pp_m: np
     settings : RK4GLSettings
     progress : callable, optional
         Called as ``progress(done_rows, total_rows)`` after each period.
+
+    Returns
+    -------
+    TimeResult
+
+    Raises
+    ------
+    SolverInterrupted
+        On Ctrl-C (KeyboardInterrupt, also from ``progress``), carrying the
+        partial :class:`TimeResult` and the mask of the rows that had finished.
     """
     st = settings or RK4GLSettings()
     N = int(st.points_per_period)
@@ -282,147 +293,158 @@ def solve_rk4gl(asm: Assembly, prep: Prepared, freq_hz: np.ndarray, amp_pp_m: np
     disp = stp.displacements
     rec_forces = "all" if st.traces else True
 
-    for period in range(st.max_periods):
-        Ba = len(idx)
-        FT = np.empty((N, Ba))
-        pmin = np.full(Ba, np.inf)
-        rec = None
-        if st.traces:
-            rec = {"x": np.empty((N, Ba)), "F_mech": np.empty((N, len(asm.mech), Ba)),
-                   "P": np.empty((N, nh - 1, Ba)), "z": np.empty((N, asm.n_states, Ba)),
-                   "F_tr": np.empty((N, len(asm.tr), Ba))}
-        if truncated:
-            umax = np.full((nfrac, Ba), -np.inf)
-            umin = np.full((nfrac, Ba), np.inf)
-            usum = np.zeros((nfrac, Ba))
-            dmax = np.zeros((nfrac, Ba))
-        good = np.ones(Ba, dtype=bool)
-        half = amp / 2
-        halfw = half * omega
-        hh = h
-        h2 = 0.5 * h
-        h6 = h / 6.0
-        # rows that blow up turn non-finite: they are flagged at the end of the period and leave
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            for k in range(N):
-                x1, v1 = half * s0[k], halfw * c0[k]
-                x2, v2 = half * sh[k], halfw * ch[k]
-                x4, v4 = half * s1[k], halfw * c1[k]
-                # stage 1: history ending at t_n
-                u = disp(z, x1)
-                uf = u[fsel]
-                hist.push(uf, T_new)
-                d = uf + T_cur
-                if truncated:
-                    np.maximum(umax, uf, out=umax)
-                    np.minimum(umin, uf, out=umin)
-                    usum += uf
-                    np.maximum(dmax, np.abs(d), out=dmax)
-                d *= cfac
-                y, ok, k1, (FTk, P, F) = stage(z, x1, v1, u, d, y, rec_forces)
-                good &= ok
-                FT[k] = FTk
-                if nh > 1:
-                    np.minimum(pmin, P.min(axis=0), out=pmin)
-                if rec is not None:
-                    rec["x"][k] = x1
-                    rec["F_mech"][k] = F
-                    rec["P"][k] = P
-                    rec["z"][k] = z
-                    Pf = np.vstack([np.zeros((1, len(idx))), P])
-                    rec["F_tr"][k] = stp.prep.areas.T * (Pf[asm.tr_ha] - Pf[asm.tr_hb])
-                # stages 2 and 3: half-step history
-                Th = 0.5 * (T_cur + T_new)
-                zs = z + h2 * k1
-                u = disp(zs, x2)
-                d = cfac * (u[fsel] + Th)
-                y2, ok, k2, _ = stage(zs, x2, v2, u, d, y)
-                good &= ok
-                zs = z + h2 * k2
-                u = disp(zs, x2)
-                d = cfac * (u[fsel] + Th)
-                y3, ok, k3, _ = stage(zs, x2, v2, u, d, y2)
-                good &= ok
-                # stage 4: history ending at t_n + h
-                zs = z + hh * k3
-                u = disp(zs, x4)
-                d = cfac * (u[fsel] + T_new)
-                y4, ok, k4, _ = stage(zs, x4, v4, u, d, y3)
-                good &= ok
-                z = z + h6 * (k1 + 2 * k2 + 2 * k3 + k4)
-                T_cur, T_new = T_new, T_cur
-                y = y4
-        steps += N
-        row_steps += N * Ba
-        FT = FT.T                                   # (Ba, N)
-        bad = ~good | ~np.all(np.isfinite(z), axis=0) | ~np.all(np.isfinite(FT), axis=1)
-        ptp = FT.max(axis=1) - FT.min(axis=1)
-        if prev_FT is not None:
-            change = np.sqrt(np.mean((FT - prev_FT) ** 2, axis=1)) / np.where(ptp > 0, ptp, np.inf)
-        else:
-            change = np.full(Ba, np.inf)
-        done = (change < st.tolerance) & ~bad
-        last = period == st.max_periods - 1
-        leave = done | bad | last
-        if np.any(leave):
-            rows = idx[leave]
-            F1 = dft_first_harmonic(FT[leave])
-            K = F1 / (half[leave] * X1)
-            ok_rows = done[leave]
-            out_K[rows] = np.where(ok_rows, K, np.nan)
-            out_conv[rows] = ok_rows
-            out_periods[rows] = period + 1
-            out_change[rows] = change[leave]
-            out_pmin[rows] = np.where(np.isfinite(pmin[leave]), pmin[leave], np.nan)
-            spec = np.abs(np.fft.rfft(FT[leave], axis=1))
-            out_harm[rows] = spec[:, 2:6] / np.maximum(spec[:, 1:2], 1e-300) if N >= 12 else np.nan
-            if truncated and nfrac:
-                est = [truncation_estimate(alphas[j, rows], st.history, steps, N, usum[j, leave] / N,
-                                           0.5 * (umax[j, leave] - umin[j, leave]), dmax[j, leave])
-                       for j in range(nfrac)]
-                out_trunc[rows] = np.max(est, axis=0)
-            for r, b_, d_ in zip(rows, bad[leave], done[leave]):
-                if b_:
-                    reason[r] = "diverged: non-finite state or algebraic solve failed"
-                elif not d_:
-                    reason[r] = f"no steady state within {st.max_periods} periods"
+    finished = np.zeros(B, dtype=bool)  # rows whose outcome is complete (for an interrupt)
+    try:
+        for period in range(st.max_periods):
+            Ba = len(idx)
+            FT = np.empty((N, Ba))
+            pmin = np.full(Ba, np.inf)
+            rec = None
             if st.traces:
-                if traces is None:
-                    traces = {"t": np.full((B, N), np.nan), "x": np.full((B, N), np.nan),
-                              "F_T": np.full((B, N), np.nan)}
-                    for nm in [els[i].name for i in asm.mech] + [els[i].name for i in asm.tr]:
-                        traces[f"force[{nm}]"] = np.full((B, N), np.nan)
-                    for nm in asm.hyd_free:
-                        traces[f"p[{nm}]"] = np.full((B, N), np.nan)
-                    for nm in asm.state_names:
-                        traces[nm] = np.full((B, N), np.nan)
-                traces["t"][rows] = (period * N + np.arange(N))[None, :] * h[leave][:, None]
-                traces["x"][rows] = rec["x"][:, leave].T
-                traces["F_T"][rows] = FT[leave]
-                for k, i in enumerate(asm.mech):
-                    traces[f"force[{els[i].name}]"][rows] = rec["F_mech"][:, k, leave].T
-                for k, i in enumerate(asm.tr):
-                    traces[f"force[{els[i].name}]"][rows] = rec["F_tr"][:, k, leave].T
-                for k, nm in enumerate(asm.hyd_free):
-                    traces[f"p[{nm}]"][rows] = rec["P"][:, k, leave].T
-                for k, nm in enumerate(asm.state_names):
-                    traces[nm][rows] = rec["z"][:, k, leave].T
-            keep = ~leave
-            if not np.any(keep):
-                break
-            kidx = np.flatnonzero(keep)
-            idx = idx[keep]
-            z, y = z[:, keep], y[:, keep]
-            h, omega, amp = h[keep], omega[keep], amp[keep]
-            FT = FT[keep]
-            stp = stp.take(kidx)
-            stage, disp = stp.stage, stp.displacements
-            cfac = cfac[:, keep]
-            T_cur, T_new = T_cur[:, keep], T_new[:, keep]
-            hist.keep(keep)
-        prev_FT = FT
-        if progress is not None:
-            progress(B - len(idx), B)
+                rec = {"x": np.empty((N, Ba)), "F_mech": np.empty((N, len(asm.mech), Ba)),
+                       "P": np.empty((N, nh - 1, Ba)), "z": np.empty((N, asm.n_states, Ba)),
+                       "F_tr": np.empty((N, len(asm.tr), Ba))}
+            if truncated:
+                umax = np.full((nfrac, Ba), -np.inf)
+                umin = np.full((nfrac, Ba), np.inf)
+                usum = np.zeros((nfrac, Ba))
+                dmax = np.zeros((nfrac, Ba))
+            good = np.ones(Ba, dtype=bool)
+            half = amp / 2
+            halfw = half * omega
+            hh = h
+            h2 = 0.5 * h
+            h6 = h / 6.0
+            # rows that blow up turn non-finite: they are flagged at the end of the period and leave
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                for k in range(N):
+                    x1, v1 = half * s0[k], halfw * c0[k]
+                    x2, v2 = half * sh[k], halfw * ch[k]
+                    x4, v4 = half * s1[k], halfw * c1[k]
+                    # stage 1: history ending at t_n
+                    u = disp(z, x1)
+                    uf = u[fsel]
+                    hist.push(uf, T_new)
+                    d = uf + T_cur
+                    if truncated:
+                        np.maximum(umax, uf, out=umax)
+                        np.minimum(umin, uf, out=umin)
+                        usum += uf
+                        np.maximum(dmax, np.abs(d), out=dmax)
+                    d *= cfac
+                    y, ok, k1, (FTk, P, F) = stage(z, x1, v1, u, d, y, rec_forces)
+                    good &= ok
+                    FT[k] = FTk
+                    if nh > 1:
+                        np.minimum(pmin, P.min(axis=0), out=pmin)
+                    if rec is not None:
+                        rec["x"][k] = x1
+                        rec["F_mech"][k] = F
+                        rec["P"][k] = P
+                        rec["z"][k] = z
+                        Pf = np.vstack([np.zeros((1, len(idx))), P])
+                        rec["F_tr"][k] = stp.prep.areas.T * (Pf[asm.tr_ha] - Pf[asm.tr_hb])
+                    # stages 2 and 3: half-step history
+                    Th = 0.5 * (T_cur + T_new)
+                    zs = z + h2 * k1
+                    u = disp(zs, x2)
+                    d = cfac * (u[fsel] + Th)
+                    y2, ok, k2, _ = stage(zs, x2, v2, u, d, y)
+                    good &= ok
+                    zs = z + h2 * k2
+                    u = disp(zs, x2)
+                    d = cfac * (u[fsel] + Th)
+                    y3, ok, k3, _ = stage(zs, x2, v2, u, d, y2)
+                    good &= ok
+                    # stage 4: history ending at t_n + h
+                    zs = z + hh * k3
+                    u = disp(zs, x4)
+                    d = cfac * (u[fsel] + T_new)
+                    y4, ok, k4, _ = stage(zs, x4, v4, u, d, y3)
+                    good &= ok
+                    z = z + h6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                    T_cur, T_new = T_new, T_cur
+                    y = y4
+            steps += N
+            row_steps += N * Ba
+            FT = FT.T                                   # (Ba, N)
+            bad = ~good | ~np.all(np.isfinite(z), axis=0) | ~np.all(np.isfinite(FT), axis=1)
+            ptp = FT.max(axis=1) - FT.min(axis=1)
+            if prev_FT is not None:
+                change = np.sqrt(np.mean((FT - prev_FT) ** 2, axis=1)) / np.where(ptp > 0, ptp, np.inf)
+            else:
+                change = np.full(Ba, np.inf)
+            done = (change < st.tolerance) & ~bad
+            last = period == st.max_periods - 1
+            leave = done | bad | last
+            if np.any(leave):
+                rows = idx[leave]
+                F1 = dft_first_harmonic(FT[leave])
+                K = F1 / (half[leave] * X1)
+                ok_rows = done[leave]
+                out_K[rows] = np.where(ok_rows, K, np.nan)
+                out_conv[rows] = ok_rows
+                out_periods[rows] = period + 1
+                out_change[rows] = change[leave]
+                out_pmin[rows] = np.where(np.isfinite(pmin[leave]), pmin[leave], np.nan)
+                spec = np.abs(np.fft.rfft(FT[leave], axis=1))
+                out_harm[rows] = spec[:, 2:6] / np.maximum(spec[:, 1:2], 1e-300) if N >= 12 else np.nan
+                if truncated and nfrac:
+                    est = [truncation_estimate(alphas[j, rows], st.history, steps, N, usum[j, leave] / N,
+                                               0.5 * (umax[j, leave] - umin[j, leave]), dmax[j, leave])
+                           for j in range(nfrac)]
+                    out_trunc[rows] = np.max(est, axis=0)
+                for r, b_, d_ in zip(rows, bad[leave], done[leave]):
+                    if b_:
+                        reason[r] = "diverged: non-finite state or algebraic solve failed"
+                    elif not d_:
+                        reason[r] = f"no steady state within {st.max_periods} periods"
+                if st.traces:
+                    if traces is None:
+                        traces = {"t": np.full((B, N), np.nan), "x": np.full((B, N), np.nan),
+                                  "F_T": np.full((B, N), np.nan)}
+                        for nm in [els[i].name for i in asm.mech] + [els[i].name for i in asm.tr]:
+                            traces[f"force[{nm}]"] = np.full((B, N), np.nan)
+                        for nm in asm.hyd_free:
+                            traces[f"p[{nm}]"] = np.full((B, N), np.nan)
+                        for nm in asm.state_names:
+                            traces[nm] = np.full((B, N), np.nan)
+                    traces["t"][rows] = (period * N + np.arange(N))[None, :] * h[leave][:, None]
+                    traces["x"][rows] = rec["x"][:, leave].T
+                    traces["F_T"][rows] = FT[leave]
+                    for k, i in enumerate(asm.mech):
+                        traces[f"force[{els[i].name}]"][rows] = rec["F_mech"][:, k, leave].T
+                    for k, i in enumerate(asm.tr):
+                        traces[f"force[{els[i].name}]"][rows] = rec["F_tr"][:, k, leave].T
+                    for k, nm in enumerate(asm.hyd_free):
+                        traces[f"p[{nm}]"][rows] = rec["P"][:, k, leave].T
+                    for k, nm in enumerate(asm.state_names):
+                        traces[nm][rows] = rec["z"][:, k, leave].T
+                finished[rows] = True
+                keep = ~leave
+                if not np.any(keep):
+                    break
+                kidx = np.flatnonzero(keep)
+                idx = idx[keep]
+                z, y = z[:, keep], y[:, keep]
+                h, omega, amp = h[keep], omega[keep], amp[keep]
+                FT = FT[keep]
+                stp = stp.take(kidx)
+                stage, disp = stp.stage, stp.displacements
+                cfac = cfac[:, keep]
+                T_cur, T_new = T_cur[:, keep], T_new[:, keep]
+                hist.keep(keep)
+            prev_FT = FT
+            if progress is not None:
+                progress(B - len(idx), B)
+    except KeyboardInterrupt:
+        # Ctrl-C: hand back the rows that had finished, blank the others
+        out_K[~finished] = np.nan
+        out_conv[~finished] = False
+        for r in np.flatnonzero(~finished):
+            reason[r] = "interrupted before this point finished"
+        raise SolverInterrupted(TimeResult(out_K, out_conv, out_periods, out_change, out_pmin, reason, out_harm,
+                                           traces, steps, out_trunc, row_steps, hist.kind), finished) from None
     if st.traces and traces is not None:
         traces["excitation_contribution"] = {els[i].name: float(s) for i, s in _excitation_signs(asm).items()}
     return TimeResult(out_K, out_conv, out_periods, out_change, out_pmin, reason, out_harm, traces, steps,

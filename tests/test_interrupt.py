@@ -1,0 +1,251 @@
+"""Ctrl-C inside a solver keeps the points already finished (issue 6).
+
+The solvers raise :class:`~bushframe.errors.SolverInterrupted` with the rows
+they had finished; the sweep turns it into
+:class:`~bushframe.sweep.SweepInterrupted` and the CLI writes those rows to
+``stiffness.partial.csv``. Checked here: in-process (interrupt raised from the
+progress callback, which runs inside the solver's period loop), through the
+CLI, through worker processes, and with a real SIGINT to a running
+``bushframe run``.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import bushframe.sweep as sweep_mod
+from bushframe.cli import app
+from bushframe.errors import SolverInterrupted
+from bushframe.model import load_model
+from bushframe.solvers.hb import HBSettings, solve_hb
+from bushframe.solvers.rk4gl import RK4GLSettings, solve_rk4gl
+from bushframe.sweep import ChunkInterrupted, SweepInterrupted, run
+
+from conftest import MODEL_DEFS
+
+RUNNER = CliRunner()
+AMPS = [0.1e-3, 2e-3]
+FREQS = np.arange(1.0, 31.0)
+RK = RK4GLSettings(points_per_period=64, tolerance=1e-5)
+
+
+def _csv_rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _stop_after(k):
+    """A progress callback raising KeyboardInterrupt (as Ctrl-C would) once ``k`` rows are done."""
+    calls = []
+
+    def progress(done, total):
+        calls.append(done)
+        if done >= k:
+            raise KeyboardInterrupt
+    return progress, calls
+
+
+@pytest.fixture(scope="module")
+def iv1():
+    return load_model(MODEL_DEFS / "IV-1.yaml")
+
+
+@pytest.fixture(scope="module")
+def full_rk(iv1):
+    return run(iv1, AMPS, FREQS, "rk4gl", RK)
+
+
+def test_solver_hands_back_finished_rows(iv1):
+    """solve_rk4gl itself: SolverInterrupted with a partial TimeResult and the finished rows."""
+    asm = iv1.assembly()
+    amp, freq = sweep_mod.batch_grid(AMPS, FREQS)
+    prep = asm.prepare(iv1.parameters.evaluate(amp), len(amp))
+    full = solve_rk4gl(asm, prep, freq, amp, RK)
+    progress, calls = _stop_after(10)
+    with pytest.raises(SolverInterrupted) as exc:
+        solve_rk4gl(asm, prep, freq, amp, RK, progress=progress)
+    done, part = exc.value.done, exc.value.partial
+    assert 10 <= done.sum() < len(amp)
+    np.testing.assert_allclose(part.K[done], full.K[done], rtol=1e-12)
+    assert np.array_equal(part.converged[done], full.converged[done])
+    assert np.array_equal(part.periods[done], full.periods[done])
+    assert not part.converged[~done].any() and np.isnan(part.K[~done]).all()
+    assert all(part.reason[i] == "interrupted before this point finished" for i in np.flatnonzero(~done))
+
+
+def test_one_chunk_sweep_keeps_finished_points(iv1, full_rk):
+    """The gap left open before: one chunk, one job, Ctrl-C mid-solve keeps the finished rows."""
+    n = len(full_rk.K)
+    progress, _ = _stop_after(12)
+    with pytest.raises(SweepInterrupted) as exc:
+        run(iv1, AMPS, FREQS, "rk4gl", RK, progress=progress)
+    p = exc.value.partial
+    assert p.settings["chunks"] == 1
+    k = len(p.done_rows)
+    assert 12 <= k < n
+    d = p.done
+    np.testing.assert_allclose(p.K[d], full_rk.K[d], rtol=1e-12)
+    assert np.array_equal(p.converged[d], full_rk.converged[d])
+    assert not p.converged[~d].any() and np.isnan(p.K[~d]).all()
+    # the per-point warnings of finished rows are those of the complete run
+    for i in p.done_rows:
+        assert list(p.diagnostics["warnings"][i]) == list(full_rk.diagnostics["warnings"][i])
+
+
+def test_one_chunk_hb_sweep_keeps_finished_points(iv1):
+    st = HBSettings(k_tol=1e-5)
+    full = run(iv1, AMPS, FREQS, "hb", st)
+    progress, calls = _stop_after(1)
+    with pytest.raises(SweepInterrupted) as exc:
+        run(iv1, AMPS, FREQS, "hb", st, progress=progress)
+    p = exc.value.partial
+    k = len(p.done_rows)
+    assert 1 <= k < len(full.K)
+    np.testing.assert_allclose(p.K[p.done], full.K[p.done], rtol=1e-12)
+    assert not p.converged[~p.done].any()
+
+
+def test_solve_hb_raises_solver_interrupted(iv1):
+    asm = iv1.assembly()
+    amp, freq = sweep_mod.batch_grid(AMPS, FREQS)
+    prep = asm.prepare(iv1.parameters.evaluate(amp), len(amp))
+    progress, _ = _stop_after(1)
+    with pytest.raises(SolverInterrupted) as exc:
+        solve_hb(asm, prep, freq, amp, HBSettings(k_tol=1e-5), progress=progress)
+    done, part = exc.value.done, exc.value.partial
+    assert done.any() and not done.all()
+    assert np.all(np.isfinite(part.K[done & part.converged])) and np.isnan(part.K[~done]).all()
+    assert set(part.diagnostics["reason"][~done]) == {"interrupted before this point finished"}
+
+
+def test_interrupt_during_bisection_keeps_the_finished_half(iv1, monkeypatch):
+    """A chunk split after a solver error (bisection) keeps its finished half when interrupted in the other."""
+    real = sweep_mod._solve_chunk
+    calls = []
+
+    def chunk(model, method, settings, amp, freq, progress=None):
+        calls.append(len(amp))
+        if len(calls) == 1:
+            raise RuntimeError("injected solver failure")
+        if len(calls) == 3:   # the second half: interrupted with its first two rows finished
+            part = real(model, method, settings, amp, freq)
+            done = np.zeros(len(amp), dtype=bool)
+            done[:2] = True
+            raise ChunkInterrupted(part, done)
+        return real(model, method, settings, amp, freq, progress)
+
+    monkeypatch.setattr(sweep_mod, "_solve_chunk", chunk)
+    with pytest.raises(SweepInterrupted) as exc:
+        run(iv1, [1e-3], np.arange(2.0, 10.0), "rk4gl", RK4GLSettings(points_per_period=32))
+    p = exc.value.partial
+    assert calls == [8, 4, 4]
+    assert list(p.done_rows) == [0, 1, 2, 3, 4, 5]
+    assert p.converged[p.done].all()
+
+
+def test_cli_interrupt_inside_the_only_chunk_writes_partial(tmp_path, monkeypatch):
+    """`bushframe run` (default: one chunk, one job) interrupted mid-solve writes the finished points."""
+    out = tmp_path / "o"
+    args = ["run", str(MODEL_DEFS / "IV-1.yaml"), "--method", "rk4gl", "--points-per-period", "64",
+            "--tolerance", "1e-5", "--freqs", "1:30:1", "--amplitudes", "0.1,2", "--out", str(out), "--no-plot"]
+    full = RUNNER.invoke(app, args)
+    assert full.exit_code == 0, full.output
+    complete = {(r["amplitude_pp_mm"], r["frequency_hz"]): r for r in _csv_rows(out / "stiffness.csv")}
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    real = sweep_mod.solve_rk4gl
+
+    def interrupted(asm, prep, freq, amp, settings=None, progress=None):
+        def prog(done, total):
+            if done >= 15:
+                raise KeyboardInterrupt
+        return real(asm, prep, freq, amp, settings, progress=prog)
+
+    monkeypatch.setattr(sweep_mod, "solve_rk4gl", interrupted)
+    res = RUNNER.invoke(app, args)
+    assert res.exit_code == 130, res.output
+    assert "Traceback" not in res.output
+    rows = _csv_rows(out / "stiffness.partial.csv")
+    assert 15 <= len(rows) < 60
+    assert f"interrupted: {len(rows)} of 60 points had finished" in " ".join(res.output.split())
+    for r in rows:   # identical to the uninterrupted run, row by row
+        assert r == complete[(r["amplitude_pp_mm"], r["frequency_hz"])]
+    rec = json.loads((out / "run.partial.json").read_text())
+    assert rec["complete"] is False and rec["n_points"] == len(rows) and rec["n_points_requested"] == 60
+    for name, data in before.items():   # the complete results are untouched
+        assert (out / name).read_bytes() == data
+
+
+def test_worker_processes_hand_back_rows_in_flight(iv1, full_rk, monkeypatch):
+    """--jobs 2 with one chunk per worker: the parent's interrupt collects the workers' finished rows."""
+    real = sweep_mod._run_pool
+    n = len(full_rk.K)
+
+    def pool(model, method, settings, amp, freq, plan, progress, absorb, done, n_, after_chunk):
+        t0 = time.monotonic()
+
+        def prog(d, t):   # the parent interrupts itself once the workers report progress (as SIGINT would)
+            if d >= 12 or time.monotonic() - t0 > 60:
+                raise KeyboardInterrupt
+        return real(model, method, settings, amp, freq, plan, prog, absorb, done, n_, after_chunk)
+
+    monkeypatch.setattr(sweep_mod, "_run_pool", pool)
+    with pytest.raises(SweepInterrupted) as exc:
+        run(iv1, AMPS, FREQS, "rk4gl", RK, progress=lambda d, t: None, jobs=2)
+    p = exc.value.partial
+    assert p.settings["chunks"] == 2
+    k = len(p.done_rows)
+    assert 0 < k < n
+    np.testing.assert_allclose(p.K[p.done], full_rk.K[p.done], rtol=1e-12)
+    assert not p.converged[~p.done].any()
+
+
+def _sigint_run(tmp_path, extra, delay):
+    out = tmp_path / f"o{delay:.2f}"
+    cmd = [sys.executable, "-m", "bushframe.cli", "run", str(MODEL_DEFS / "IV-1.yaml"), "--points-per-period", "128",
+           "--tolerance", "1e-6", "--freqs", "1:40:1", "--amplitudes", "0.1,2", "--out", str(out), "--no-plot", *extra]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    time.sleep(delay)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, stderr = proc.communicate(timeout=120)
+    return proc.returncode, stderr, out
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+@pytest.mark.parametrize("extra", [[], ["--jobs", "2"]], ids=["one-job", "two-jobs"])
+def test_real_sigint_mid_chunk_keeps_finished_points(tmp_path, extra):
+    """SIGINT to the process group of a running `bushframe run` whose chunks are still solving.
+
+    The signal time is not known in advance (machine load): it starts at
+    2.5 s and moves until the interrupt lands while some but not all points
+    have finished (three tries).
+    """
+    delay = 2.5
+    for _ in range(3):
+        rc, stderr, out = _sigint_run(tmp_path, extra, delay)
+        if rc == 0:
+            delay *= 0.6
+            continue
+        assert rc == 130, stderr
+        assert "Traceback" not in stderr and "Warning" not in stderr, stderr
+        if "before any point" in stderr:
+            delay *= 1.6
+            continue
+        rows = _csv_rows(out / "stiffness.partial.csv")
+        assert 0 < len(rows) < 80
+        assert f"interrupted: {len(rows)} of 80 points had finished" in " ".join(stderr.split())
+        assert all(r["converged"] in ("true", "false") and r["k_real_n_per_m"] != "nan" for r in rows)
+        rec = json.loads((out / "run.partial.json").read_text())
+        assert rec["complete"] is False and rec["n_points"] == len(rows)
+        assert not (out / "stiffness.csv").exists()
+        return
+    pytest.skip("the interrupt never landed while points were in flight")
