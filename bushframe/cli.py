@@ -295,9 +295,9 @@ def run(
     Writes OUT/stiffness.csv (or stiffness.json with --format json), OUT/run.json
     (bushframe version, model file hash, every setting, per-point diagnostics and
     warnings) and OUT/stiffness.png. Every file is replaced atomically. Ctrl-C
-    stops cleanly: the points of the finished chunks are kept in
-    OUT/stiffness.partial.csv and OUT/run.partial.json, the previous complete
-    results are left untouched.
+    (or SIGTERM) stops cleanly: every point that had finished, also inside a
+    chunk still solving, is kept in OUT/stiffness.partial.csv and
+    OUT/run.partial.json; the previous complete results are left untouched.
 
     \b
     Examples:

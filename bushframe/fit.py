@@ -49,6 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .output import jsonable
 from .errors import BushframeError, InputError, NetworkError
 from .model import Model
 from .parameters import Parameters, amplitude_key
@@ -604,7 +605,7 @@ class FitResult:
                 pt["error"] = str(self.reason[i]) or "not converged"
             pts.append(pt)
         keys = self.keys
-        return _jsonable({
+        return jsonable({
             "model": {"name": self.model.name, "file": self.start_model.path, "sha256": self.start_model.sha256},
             "data": self.data_source,
             "method": self.method,
@@ -672,7 +673,7 @@ class PerAmplitudeFit:
         return next(iter(self.results.values())).model.name
 
     def record(self) -> dict:
-        return _jsonable({"per_amplitude": True, "model": self.model_name, "method": self.method,
+        return jsonable({"per_amplitude": True, "model": self.model_name, "method": self.method,
                           "success": self.success, "elapsed_s": self.elapsed_s,
                           "rms_error": {amplitude_key(a): v for a, v in self.rms.items()},
                           "fits": {amplitude_key(a): r.record() for a, r in self.results.items()}})
@@ -680,24 +681,6 @@ class PerAmplitudeFit:
 
 def _finite_or_none(v):
     return float(v) if v is not None and np.isfinite(v) else None
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, complex):
-        return {"real": _jsonable(x.real), "imag": _jsonable(x.imag)}
-    return x
 
 
 # ----------------------------------------------------------------------------- the fit
@@ -1414,7 +1397,7 @@ def write_fit(result: FitResult | PerAmplitudeFit, out_dir, *, plot: bool = True
     paths: dict[str, Path] = {}
     rec = result.record()
     rec = {"bushframe_version": __version__, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-           "command": sys.argv, **rec, **(_jsonable(extra) if extra else {})}
+           "command": sys.argv, **rec, **(jsonable(extra) if extra else {})}
     if isinstance(result, PerAmplitudeFit):
         parts = list(result.results.items())
         for a, r in parts:

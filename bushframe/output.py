@@ -33,7 +33,7 @@ from . import __version__
 from .errors import InputError
 from .sweep import SweepResult
 
-__all__ = ["CSV_COLUMNS", "FORMATS", "atomic_write", "stiffness_csv_text", "stiffness_json_text",
+__all__ = ["jsonable", "CSV_COLUMNS", "FORMATS", "atomic_write", "stiffness_csv_text", "stiffness_json_text",
            "stiffness_rows", "write_results", "write_partial", "clear_partial", "partial_paths",
            "run_record"]
 
@@ -155,13 +155,15 @@ def stiffness_json_text(res: SweepResult, rows: np.ndarray | None = None) -> str
     return json.dumps(objs, indent=1, allow_nan=False) + "\n"
 
 
-def _jsonable(x):
+def jsonable(x):
+    """``x`` as plain JSON data: arrays to lists, numpy scalars to Python, non-finite floats to None,
+    complex to ``{"re": ..., "im": ...}``, paths and other objects to ``str``."""
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
+        return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
+        return jsonable(x.tolist())
     if isinstance(x, (bool, np.bool_)):
         return bool(x)
     if isinstance(x, (np.integer,)):
@@ -170,7 +172,7 @@ def _jsonable(x):
         return float(x) if math.isfinite(x) else None
     if isinstance(x, (complex, np.complexfloating)):
         z = complex(x)
-        return {"re": _jsonable(z.real), "im": _jsonable(z.imag)}
+        return {"re": jsonable(z.real), "im": jsonable(z.imag)}
     if isinstance(x, Path):
         return str(x)
     if x is None or isinstance(x, (str, int)):
@@ -225,7 +227,7 @@ def run_record(res: SweepResult, model, extra: dict | None = None) -> dict:
     }
     if extra:
         rec.update(extra)
-    return _jsonable(rec)
+    return jsonable(rec)
 
 
 def _table_name(fmt: str, partial: bool) -> str:
