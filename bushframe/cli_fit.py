@@ -77,7 +77,7 @@ def fit_command(
     max_periods: Optional[int] = typer.Option(None, "--max-periods", help="RK4/GL periods at most"),
     no_plot: bool = typer.Option(False, "--no-plot", help="skip fit.png"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
-    verbose: bool = typer.Option(False, "--verbose", "-v", help="on an internal error, print the traceback"),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="print every residual evaluation; on an internal error, the traceback"),
 ):
     """Fit model parameters to measured dynamic stiffness (Levenberg-Marquardt, eq. 13 residual).
 
@@ -99,9 +99,25 @@ def fit_command(
     from .parameters import amplitude_key  # noqa: PLC0415
     from .units import parse_quantity  # noqa: PLC0415
 
+    import time  # noqa: PLC0415
+
+    state = {"best": None, "shown": 0.0}
+
     def progress(ev):
-        if not quiet and ev.get("event") == "residual":
-            err.print(f"  evaluation {ev['nfev']}: cost {ev['cost']:.6g}")
+        """--verbose: every residual evaluation; default: the best cost at each LM iteration, at most 1/s."""
+        if quiet:
+            return
+        if ev.get("event") == "residual":
+            c = ev["cost"]
+            if state["best"] is None or c < state["best"]:
+                state["best"] = c
+            if verbose:
+                err.print(f"  evaluation {ev['nfev']}: cost {c:.6g}")
+        elif ev.get("event") == "jacobian" and not verbose and state["best"] is not None:
+            now = time.monotonic()
+            if now - state["shown"] >= 1.0:
+                state["shown"] = now
+                err.print(f"  iteration {ev['njev']}: best cost {state['best']:.6g}")
 
     try:
         overrides = dict(parse_assignment(s) for s in set_)

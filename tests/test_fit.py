@@ -325,6 +325,13 @@ def test_cli_fit_writes_outputs(tmp_path):
     assert r.exit_code == 0, r.output
     assert (tmp_path / "pa" / "fitted-0.1mm.yaml").is_file() and (tmp_path / "pa" / "fitted-1mm.yaml").is_file()
     assert "RMS error" in flat(r)
+    # progress: the best cost per iteration (at most one line a second) by default, every evaluation with -v
+    assert "iteration 1: best cost" in flat(r) and "evaluation 1:" not in flat(r)
+    rv = CliRunner().invoke(app, ["fit", str(MODELS / "I.yaml"), "--data", str(csv), "--per-amplitude",
+                                  "--out", str(tmp_path / "pv"), "--no-plot", "--verbose"])
+    assert rv.exit_code == 0, rv.output
+    n_eval = flat(rv).count("evaluation ")
+    assert n_eval > flat(r).count("iteration ") and "evaluation 1: cost" in flat(rv)
 
 
 @pytest.mark.parametrize("args, fragment", [
