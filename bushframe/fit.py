@@ -54,7 +54,7 @@ from .errors import BushframeError, InputError, NetworkError
 from .model import Model
 from .parameters import Parameters, amplitude_key
 from .solvers.rk4gl import RK4GLSettings, solve_rk4gl
-from .sweep import VAPOUR_PRESSURE_PA
+from .sweep import VAPOUR_PRESSURE_PA, rk4_refusal
 
 __all__ = [
     "FitParameter",
@@ -402,6 +402,10 @@ class Evaluator:
                 reason[:] = np.asarray(res.reason, dtype=object)
                 if res.min_pressure is not None:
                     pmin[:] = res.min_pressure
+                # as the sweep does: a step far beyond RK4's stability limit gives no trustworthy K
+                refuse, why = rk4_refusal(self.asm, prep, freq, self.settings)
+                ok = ok & ~refuse
+                reason[refuse] = why[refuse]
             else:
                 from .solvers.hb import solve_hb  # noqa: PLC0415
 

@@ -38,7 +38,7 @@ from .errors import BushframeError, InputError, SolverInterrupted
 from .model import Model
 from .solvers.rk4gl import RK4GLSettings, solve_rk4gl
 
-__all__ = ["SweepResult", "SweepInterrupted", "SweepMemoryError", "ChunkPlan", "run", "batch_grid",
+__all__ = ["rk4_refusal", "SweepResult", "SweepInterrupted", "SweepMemoryError", "ChunkPlan", "run", "batch_grid",
            "METHODS", "estimate_memory", "plan_chunks", "check_settings", "default_settings",
            "VAPOUR_PRESSURE_PA", "MAX_ROWS", "available_memory", "rk4_stability", "RK4_STABILITY_LIMIT",
            "RK4_REFUSE_AMPLIFICATION", "RK4_ACCURACY_LIMIT"]
@@ -498,6 +498,51 @@ def _rk4_stability(asm, prep, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lam_h, amp
 
 
+def _refuse_reason(settings, lh: float, am: float) -> str:
+    return (f"time step beyond the RK4 stability limit: the fastest mode of the linearised network grows "
+            f"{am:.3g}x per step (|lambda h| = {lh:.3g}); use --points-per-period "
+            f"{_n_h_needed(settings, lh)} or more")
+
+
+def rk4_refusal(asm, prep, freq_hz, settings: RK4GLSettings) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of a prepared batch whose RK4 step is far beyond the stability limit.
+
+    RK4/GL results of such rows are not to be trusted even when they settle
+    (a nonlinearity such as friction can bound a numerically unstable
+    solution); :func:`run` refuses them, and so does the fitter.
+
+    Parameters
+    ----------
+    asm : Assembly
+    prep : Prepared
+        Batch of ``B`` rows.
+    freq_hz : array_like (B,)
+        Excitation frequency [Hz].
+    settings : RK4GLSettings
+
+    Returns
+    -------
+    refuse : bool ndarray (B,)
+        Rows whose linearised fastest mode grows more than
+        :data:`RK4_REFUSE_AMPLIFICATION` times per step.
+    reason : object ndarray (B,)
+        Why, with the ``--points-per-period`` that would do ('' elsewhere).
+    """
+    f = np.asarray(freq_hz, dtype=float) * np.ones(prep.B)
+    reason = np.full(prep.B, "", dtype=object)
+    try:
+        with np.errstate(all="ignore"):
+            lh, am = _rk4_stability(asm, prep, 1.0 / (f * int(settings.points_per_period)))
+    except (BushframeError, KeyboardInterrupt, MemoryError):
+        raise
+    except Exception:  # noqa: BLE001 - the estimate is advisory
+        return np.zeros(prep.B, dtype=bool), reason
+    refuse = np.asarray(am, dtype=float) > RK4_REFUSE_AMPLIFICATION
+    for r in np.flatnonzero(refuse):
+        reason[r] = _refuse_reason(settings, lh[r], am[r])
+    return refuse, reason
+
+
 def rk4_stability(model: Model, amplitudes_m, freqs_hz, settings: RK4GLSettings) -> np.ndarray:
     """RK4 amplification ``|R(lambda h)|`` of every grid row (amplitude-major), linearised at rest.
 
@@ -855,9 +900,7 @@ def _postprocess(model: Model, method: str, settings, K, conv, diag, periods, va
         lh, am = np.asarray(lh, dtype=float), np.asarray(am, dtype=float)
         refuse = am > RK4_REFUSE_AMPLIFICATION
         for r in np.flatnonzero(refuse):
-            why = (f"time step beyond the RK4 stability limit: the fastest mode of the linearised network grows "
-                   f"{am[r]:.3g}x per step (|lambda h| = {lh[r]:.3g}); use --points-per-period "
-                   f"{_n_h_needed(settings, lh[r])} or more")
+            why = _refuse_reason(settings, lh[r], am[r])
             reason[r] = why + (f" ({reason[r]})" if reason[r] else "")
         conv = conv & ~refuse
     K = np.where(conv, K, np.nan + 0j)

@@ -282,6 +282,33 @@ def test_unevaluable_start_is_an_input_error(monkeypatch):
         fit(m, data, vary=["k_r"])
 
 
+def test_rk4gl_evaluation_refuses_steps_beyond_the_stability_limit():
+    """The fitter refuses what the sweep refuses: RK4/GL rows whose step is far beyond the stability limit.
+
+    With strong wall friction (mu_c = 60 N) at N_h = 12 the numerically
+    unstable fast mode is bounded by tanh friction, so solve_rk4gl settles
+    and reports these rows as converged; their K is not to be trusted.
+    """
+    from bushframe.solvers.rk4gl import solve_rk4gl
+    from bushframe.sweep import rk4_refusal
+
+    m = load_model(MODELS / "IV-1.yaml")
+    f = np.array([3.0, 5.0, 8.0, 12.0])
+    amp = np.full(4, 1e-3)
+    st = RK4GLSettings(points_per_period=12, max_periods=200)
+    vals = m.parameters.evaluate(amp)
+    vals["mu_c"] = np.full(4, 60.0)
+    asm = m.assembly()
+    prep = asm.prepare(vals, 4)
+    raw = solve_rk4gl(asm, prep, f, amp, st)
+    refuse, why = rk4_refusal(asm, prep, f, st)
+    assert (raw.converged & refuse).any()          # the solver alone would have accepted them
+    b = Evaluator(m, amp, f, "rk4gl", st).evaluate([{"mu_c": 60.0}])
+    assert not b.ok[0][refuse].any()
+    assert all("stability limit" in r and "--points-per-period" in r for r in b.reason[0][refuse])
+    assert np.array_equal(b.ok[0][~refuse], raw.converged[~refuse])
+
+
 def test_non_converged_point_gets_an_error_not_a_value(tmp_path):
     m = load_model(MODELS / "II.yaml")
     res = fit(m, synthetic(m, [1e-3], FREQS[::10]), vary=["k_r"])
