@@ -249,3 +249,41 @@ def test_real_sigint_mid_chunk_keeps_finished_points(tmp_path, extra):
         assert not (out / "stiffness.csv").exists()
         return
     pytest.skip("the interrupt never landed while points were in flight")
+
+
+# --- property: wherever the interrupt lands, the kept rows are the rows of the complete run ---------------
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_II_FREQS = np.arange(2.0, 26.0, 2.0)
+_II_AMPS = [1e-4, 1e-3]
+_II_ST = RK4GLSettings(points_per_period=32, tolerance=1e-6)
+
+
+@pytest.fixture(scope="module")
+def ii_full():
+    m = load_model(MODEL_DEFS / "II.yaml")
+    return m, run(m, _II_AMPS, _II_FREQS, "rk4gl", _II_ST)
+
+
+@settings(max_examples=25, deadline=None, derandomize=True, database=None,
+          suppress_health_check=list(HealthCheck))
+@given(k=st.integers(1, 24), chunk=st.sampled_from([None, 1, 5, 7, 24]), method=st.sampled_from(["rk4gl", "hb"]))
+def test_interrupt_anywhere_keeps_exactly_the_finished_rows(ii_full, k, chunk, method):
+    """Interrupt after ``k`` of 24 rows (any chunking, both solvers): at least ``k`` rows kept, each equal
+    to the uninterrupted run's row, the others not converged and NaN."""
+    m, full = ii_full
+    if method == "hb":
+        full = run(m, _II_AMPS, _II_FREQS, "hb", HBSettings(k_tol=1e-5))
+    progress, _ = _stop_after(k)
+    stt = _II_ST if method == "rk4gl" else HBSettings(k_tol=1e-5)
+    try:
+        res = run(m, _II_AMPS, _II_FREQS, method, stt, progress=progress, chunk_rows=chunk)
+    except SweepInterrupted as exc:
+        res = exc.partial
+    d = res.done
+    assert d.sum() >= k
+    np.testing.assert_allclose(res.K[d], full.K[d], rtol=1e-12)
+    assert np.array_equal(res.converged[d], full.converged[d])
+    assert not res.converged[~d].any() and np.isnan(res.K[~d]).all()
