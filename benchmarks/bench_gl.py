@@ -1,7 +1,10 @@
 """Benchmarks of the GL history engines (pytest-benchmark).
 
 Push loops of :class:`~bushframe.gl.DirectHistory` and
-:class:`~bushframe.gl.FastHistory` at ``B = 200`` rows::
+:class:`~bushframe.gl.FastHistory` at ``B = 200`` rows, with ``n_max`` equal
+to the samples pushed and, as in the RK4/GL solver, ``n_max`` of 400 periods
+of 512 points while only the first ``n`` samples are pushed (the engines'
+buffers grow with the samples, so this must not cost more)::
 
     python -m pytest benchmarks/bench_gl.py --benchmark-enable -q
     python -m pytest benchmarks/bench_gl.py --benchmark-enable -q -m "not slow"
@@ -35,10 +38,10 @@ def push_all(engine, u):
     return engine
 
 
-def _setup(cls, n, batch, seed=0):
+def _setup(cls, n, batch, seed=0, n_max=None):
     def setup():
         u = np.random.default_rng(seed).standard_normal((n, batch))
-        return (cls(ALPHA, n, batch=batch), u), {}
+        return (cls(ALPHA, n if n_max is None else n_max, batch=batch), u), {}
     return setup
 
 
@@ -51,6 +54,20 @@ def test_push_loop(benchmark, cls, n):
     engine = benchmark.pedantic(push_all, setup=_setup(cls, n, B), rounds=rounds,
                                 iterations=1, warmup_rounds=0)
     benchmark.extra_info["us_per_push"] = (time.perf_counter() - t0) / (rounds * n) * 1e6
+    assert engine.n == n
+
+
+#: ``n_max`` the RK4/GL solver reserves: 400 periods of 512 points (+2) [samples]
+SOLVER_N_MAX = 400 * 512 + 2
+
+
+@pytest.mark.parametrize("n", [4096, 16384])
+def test_push_loop_solver_n_max(benchmark, n):
+    benchmark.group = f"GL history push loop, B={B}, n={n}, n_max={SOLVER_N_MAX}"
+    t0 = time.perf_counter()
+    engine = benchmark.pedantic(push_all, setup=_setup(FastHistory, n, B, n_max=SOLVER_N_MAX),
+                                rounds=3, iterations=1, warmup_rounds=0)
+    benchmark.extra_info["us_per_push"] = (time.perf_counter() - t0) / (3 * n) * 1e6
     assert engine.n == n
 
 

@@ -38,6 +38,14 @@ the near history (lags ``1 .. near-1``) by a direct dot product; its results
 equal :class:`DirectHistory` to rounding (about ``1e-15`` relative to
 ``sum_j |w_j u[m-j]|``), truncation included, at ``O(log^2 n)`` amortised
 cost per step instead of ``O(n)``.
+
+Both engines allocate on demand: their per-row buffers grow with the samples
+actually pushed (capacity doubling from a few thousand samples, dropping the
+columns no later push can read), so a batch whose rows leave early costs
+memory for the samples pushed, not for ``n_max``. (Allocating ``n_max`` up
+front is not free even though ``np.zeros`` pages are mapped lazily: numpy
+asks for transparent huge pages on large arrays, and with rows shorter than
+2 MiB touching the first columns of every row faults in the whole buffer.)
 """
 from __future__ import annotations
 
@@ -256,18 +264,99 @@ def _fmt_bytes(b: float) -> str:
     return f"{b / 2**30:.2f} GiB" if b >= 2**28 else f"{b / 2**20:.1f} MiB"
 
 
+#: Initial length of the growable per-row buffers of the history engines [samples].
+_INITIAL_COLUMNS = 4096
+
+
 def _compact_rows(a: np.ndarray, mask: np.ndarray, c0: int, c1: int) -> np.ndarray:
     """Move the kept rows of ``a`` to its top, in place, and return the view.
 
     Only columns ``c0:c1`` are moved (the others are dead or not yet
-    written). Working in place avoids touching fresh memory, which is slow
-    (page faults) for the large history buffers.
+    written). Working in place avoids touching fresh memory (page faults).
     """
     rows = np.flatnonzero(mask)
     for i, src in enumerate(rows):      # src >= i: never overwrites an unread row
         if src != i:
             a[i, c0:c1] = a[src, c0:c1]
     return a[:rows.size]
+
+
+def _allocated_rows(a: np.ndarray) -> int:
+    """Rows of the memory behind ``a``, which may be a leading-rows view."""
+    return (a if a.base is None else a.base).shape[0]
+
+
+def _keep_rows(a: np.ndarray, mask: np.ndarray, c0: int, c1: int) -> np.ndarray:
+    """Rows of ``a`` where ``mask`` is true, columns ``c0:c1`` carried over.
+
+    The rows are compacted in place (:func:`_compact_rows`) unless at most
+    half of the allocated rows are kept: then they move to a new, smaller
+    buffer (the other columns zero) so that the memory of the rows that left
+    is released.
+    """
+    rows = np.flatnonzero(mask)
+    c1 = max(c0, c1)
+    if 2 * rows.size > _allocated_rows(a):
+        return _compact_rows(a, mask, c0, c1)
+    out = np.zeros((rows.size, a.shape[1]))
+    out[:, c0:c1] = a[rows, c0:c1]
+    return out
+
+
+def _fit_columns(a: np.ndarray, off: int, lo: int, hi: int, valid_hi: int, limit: int,
+                 zero_tail: bool) -> tuple[np.ndarray, int]:
+    """Make the columns ``lo .. hi-1`` of a growable per-row buffer addressable.
+
+    Column ``c`` of the (virtual) full-length buffer is stored in
+    ``a[:, c - off]``. When ``hi`` lies past the end of ``a``, the columns
+    before ``lo`` (no longer needed) are dropped and the data in columns
+    ``lo .. valid_hi-1`` moves to the front: in place when ``hi - lo`` is at
+    most half the length of ``a``, else into a new zeroed buffer of at least
+    twice the length, but never longer than ``limit - lo`` columns (and of
+    that length when twice would come within 3/4 of it).
+
+    Parameters
+    ----------
+    a : ndarray, shape (B, C)
+        The buffer.
+    off : int
+        Column stored in ``a[:, 0]`` [samples].
+    lo, hi : int
+        Oldest column still needed and one past the newest one to address,
+        ``off <= lo < hi <= limit`` [samples].
+    valid_hi : int
+        One past the last column holding data; later columns are zero
+        (``zero_tail``) or are written before they are read [samples].
+    limit : int
+        Length of the virtual full buffer [samples].
+    zero_tail : bool
+        Zero the columns behind the moved data when moving in place (for
+        buffers that are accumulated into).
+
+    Returns
+    -------
+    a : ndarray, shape (B, C')
+        The buffer, ``a`` itself or a new one.
+    off : int
+        Column stored in its first column (``lo`` when anything moved) [samples].
+    """
+    cap = a.shape[1]
+    if hi - off <= cap:
+        return a, off
+    src0 = lo - off
+    src1 = max(lo, min(valid_hi, off + cap)) - off
+    live = src1 - src0
+    if 2 * (hi - lo) <= cap:
+        a[:, :live] = a[:, src0:src1]   # overlapping ranges: numpy copies via a buffer
+        if zero_tail:
+            a[:, live:] = 0.0
+        return a, lo
+    new_cap = max(2 * cap, 2 * (hi - lo))
+    if 4 * new_cap >= 3 * (limit - lo):  # close to the limit: take all, skip a last small step
+        new_cap = limit - lo
+    out = np.zeros((a.shape[0], new_cap))
+    out[:, :live] = a[:, src0:src1]
+    return out, lo
 
 
 class HistoryEngine(ABC):
@@ -279,14 +368,16 @@ class HistoryEngine(ABC):
         Fractional order per row [-]. Rows sharing one order take a faster
         path; a scalar means one row unless ``batch`` is given.
     n_max : int
-        Maximum number of samples that can be pushed.
+        Maximum number of samples that can be pushed (a hard ceiling: the
+        per-row buffers grow with the samples pushed, up to ``n_max``).
     n_j : int, optional
         Number of history lags kept (eq. 7's ``N_j``); ``None``: full history.
     batch : int, optional
         Number of rows ``B`` when ``alpha`` is a scalar.
     max_bytes : int, optional
         Memory ceiling [bytes]; construction raises :class:`HistoryMemoryError`
-        with the estimate when the engine would need more.
+        with the worst-case estimate (:meth:`memory_estimate`, ``n_max``
+        samples) when the engine could need more.
 
     Attributes
     ----------
@@ -402,7 +493,11 @@ class HistoryEngine(ABC):
         self._keep(m, used)
 
     def memory_estimate(self) -> int:
-        """Estimated memory the engine needs [bytes]."""
+        """Estimated memory the engine needs at most, with ``n_max`` samples pushed [bytes].
+
+        The worst case, which the sweep planner relies on; an engine holds
+        less while fewer samples have been pushed.
+        """
         return int(self._memory_estimate(self.alpha.size, len(self._uniq)))
 
     # -- implementation hooks -------------------------------------------------
@@ -424,47 +519,67 @@ class DirectHistory(HistoryEngine):
 
     Each push is one matrix-vector product of the stored history ``(B, J)``
     with the reversed weights (an ``einsum`` over rows when the rows' orders
-    differ). See :class:`HistoryEngine` for the parameters.
+    differ). The sample buffer and the weights grow with the samples pushed
+    (capacity doubling, at most ``n_max`` samples); a truncated history keeps
+    only its last ``n_j`` samples. See :class:`HistoryEngine` for the
+    parameters.
     """
 
     def __init__(self, alpha, n_max: int, n_j: int | None = None, *,
                  batch: int | None = None, max_bytes: int = DEFAULT_MAX_BYTES):
         super().__init__(alpha, n_max, n_j, batch=batch, max_bytes=max_bytes)
-        B, L = self.alpha.size, self._L
-        self._u = np.zeros((B, self.n_max))
-        # reversed weights: wrev[..., i] = w_{L-i}, i = 0..L-1, so that
-        # w_J .. w_1 = wrev[..., L-J:L] lines up with u[m-J .. m-1]
-        w = gl_weights(self._uniq, L + 1)
-        self._wrev_u = np.ascontiguousarray(w[:, :0:-1])   # (U, L)
+        B = self.alpha.size
+        # samples: u[k] in column k - self._u_off (older columns were dropped)
+        self._u = np.zeros((B, min(self.n_max, _INITIAL_COLUMNS)))
+        self._u_off = 0
+        # reversed weights for the first self._nw lags: wrev[..., i] = w_{nw-i},
+        # i = 0..nw-1, so that w_J .. w_1 = wrev[..., nw-J:nw] lines up with u[m-J .. m-1]
+        self._grow_weights(min(self._L, _INITIAL_COLUMNS))
+
+    def _grow_weights(self, nw):
+        w = gl_weights(self._uniq, nw + 1)
+        self._wrev_u = np.ascontiguousarray(w[:, :0:-1])   # (U, nw)
+        self._nw = nw
         self._set_rows()
 
     def _set_rows(self):
         if len(self._uniq) <= 1:
             self._wrev_rows = None
-            self._wrev = self._wrev_u[0] if len(self._uniq) else np.zeros(self._L)
+            self._wrev = self._wrev_u[0] if len(self._uniq) else np.zeros(self._nw)
         else:
-            self._wrev_rows = self._wrev_u[self._idx]     # (B, L)
+            self._wrev_rows = self._wrev_u[self._idx]     # (B, nw)
 
     def _memory_estimate(self, B, U):
+        # worst case: the buffers at their full n_max / L length
         L = self._L
         per_row = B * L if U > 1 else 0
         return 8.0 * (B * self.n_max + U * L + per_row + 2 * B)
 
     def _push(self, u):
         n = self.n
-        self._u[:, n] = u
-        m = n + 1
-        J = min(m, self._L)
         L = self._L
+        if n - self._u_off >= self._u.shape[1]:
+            self._u, self._u_off = _fit_columns(self._u, self._u_off,
+                                                max(self._u_off, n + 1 - max(L, 1)), n + 1, n,
+                                                self.n_max, False)
+        off = self._u_off
+        self._u[:, n - off] = u
+        m = n + 1
+        J = min(m, L)
         if J == 0:
             return np.zeros_like(u)
-        hist = self._u[:, m - J:m]
+        if J > self._nw:
+            self._grow_weights(min(L, max(2 * self._nw, J)))
+        nw = self._nw
+        hist = self._u[:, m - J - off:m - off]
         if self._wrev_rows is None:
-            return hist @ self._wrev[L - J:L]
-        return np.einsum("bj,bj->b", hist, self._wrev_rows[:, L - J:L])
+            return hist @ self._wrev[nw - J:nw]
+        return np.einsum("bj,bj->b", hist, self._wrev_rows[:, nw - J:nw])
 
     def _keep(self, mask, used):
-        self._u = _compact_rows(self._u, mask, 0, self.n)
+        # the next push reads the samples from n + 1 - L on
+        off = self._u_off
+        self._u = _keep_rows(self._u, mask, max(0, self.n + 1 - self._L - off), self.n - off)
         self._wrev_u = self._wrev_u[used]
         self._set_rows()
 
@@ -483,6 +598,13 @@ class FastHistory(HistoryEngine):
     beyond ``n_j``, which keeps it exact. Cost: ``O(log^2 n)`` amortised per
     push; per push only a length-``near`` dot product and one buffer read,
     the FFT work happens every ``near`` pushes.
+
+    Memory follows the samples pushed, not ``n_max``: the sample and
+    pending-sum buffers grow by capacity doubling and drop the columns no
+    level can read any more (a level ``s`` reads only its last ``s``
+    samples), the weights and the weight spectrum of a level are computed
+    when the level is first used. :meth:`memory_estimate` stays the worst
+    case (``n_max`` samples).
 
     Parameters
     ----------
@@ -512,22 +634,27 @@ class FastHistory(HistoryEngine):
         self._chunk_bytes = int(chunk_bytes)
         self._workers = int(workers)
         super().__init__(alpha, n_max, n_j, batch=batch, max_bytes=max_bytes)
-        B, L, r = self.alpha.size, self._L, self._r
-        # samples: u[k] in column k + (r - 1); the first r-1 columns stay zero
-        self._u = np.zeros((B, self.n_max + r - 1))
-        # pending far-history sums: column m accumulates T_far(m)
-        self._acc = np.zeros((B, self.n_max + 1))
-        # weights with zeros past the truncation, lags 0 .. L (and padding)
+        B, r = self.alpha.size, self._r
         self._levels = self._level_sizes()
-        top = max([2 * s for s in self._levels] + [r])
-        w = np.zeros((len(self._uniq), top))
-        nw = min(top, L + 1)
-        w[:, :nw] = gl_weights(self._uniq, nw)
-        self._w_u = w
+        #: weights (lags 0 .. top-1, zeros past the truncation) the levels can use
+        self._top = max([2 * s for s in self._levels] + [r])
+        # samples: u[k] in virtual column k + (r - 1), the first r - 1 zero;
+        # virtual column c is stored in self._u[:, c - self._u_off]
+        self._u_end = self.n_max + r - 1
+        self._u = np.zeros((B, min(self._u_end, max(_INITIAL_COLUMNS, 2 * r))))
+        self._u_off = 0
+        #: columns before the newest sample still read: a level s reads its
+        #: last s samples, the near sum the last r - 1 [samples]
+        self._u_window = self._levels[-1] if self._levels else r - 1
+        # pending far-history sums: virtual column m accumulates T_far(m),
+        # stored in self._acc[:, m - self._acc_off]; columns from self._acc_hi on are zero
+        self._acc = np.zeros((B, min(self.n_max + 1, max(_INITIAL_COLUMNS, 4 * r))))
+        self._acc_off = 0
+        self._acc_hi = 0
+        self._grow_weights(r)
         # near weights reversed: wnear[..., i] = w_{r-1-i}, i = 0..r-2
-        self._wnear_u = np.ascontiguousarray(w[:, r - 1:0:-1])
+        self._wnear_u = np.ascontiguousarray(self._w_u[:, r - 1:0:-1])
         self._spec = {}
-        self._build_spectra()
         self._set_rows()
 
     # -- set-up ---------------------------------------------------------------
@@ -538,16 +665,23 @@ class FastHistory(HistoryEngine):
             s *= 2
         return sizes
 
-    def _build_spectra(self):
-        U = len(self._uniq)
-        budget = self._cache_bytes
-        self._spec = {}
-        for s in self._levels:
-            nbytes = 16 * U * (s + 1)
-            if nbytes > budget:
-                break
-            budget -= nbytes
-            self._spec[s] = _fft.rfft(self._w_u[:, s:2 * s], 2 * s, axis=-1)
+    def _grow_weights(self, k):
+        """Weights of lags ``0 .. k-1`` (at most ``top``; zero past the truncation)."""
+        k = min(self._top, k)
+        w = np.zeros((len(self._uniq), k))
+        nw = min(k, self._L + 1)
+        w[:, :nw] = gl_weights(self._uniq, nw)
+        self._w_u = w
+
+    def _spectrum(self, s):
+        """Cached weight spectrum of level ``s``, built on first use; None over budget."""
+        spec = self._spec.get(s)
+        if spec is None:
+            held = sum(v.nbytes for v in self._spec.values())
+            if held + 16 * len(self._uniq) * (s + 1) <= self._cache_bytes:
+                spec = _fft.rfft(self._w_u[:, s:2 * s], 2 * s, axis=-1)
+                self._spec[s] = spec
+        return spec
 
     def _set_rows(self):
         self._shared = len(self._uniq) <= 1
@@ -558,7 +692,8 @@ class FastHistory(HistoryEngine):
             self._wnear_rows = self._wnear_u[self._idx]
 
     def _memory_estimate(self, B, U):
-        r, L, n = self._r, self._L, self.n_max
+        # worst case: every buffer and cached spectrum at its n_max size
+        r, n = self._r, self.n_max
         levels = self._level_sizes()
         top = max([2 * s for s in levels] + [r])
         spectra = min(self._cache_bytes, 16 * U * sum(s + 1 for s in levels))
@@ -573,7 +708,12 @@ class FastHistory(HistoryEngine):
     def _push(self, u):
         n = self.n
         r = self._r
-        self._u[:, n + r - 1] = u
+        c = n + r - 1                           # virtual column of u[n]
+        if c - self._u_off >= self._u.shape[1]:
+            self._u, self._u_off = _fit_columns(self._u, self._u_off,
+                                                max(self._u_off, c - self._u_window), c + 1, c,
+                                                self._u_end, False)
+        self._u[:, c - self._u_off] = u
         m = n + 1
         if m % r == 0 and self._levels:
             s = r
@@ -581,12 +721,16 @@ class FastHistory(HistoryEngine):
             while s <= L and m % s == 0:
                 self._level(s, m)
                 s *= 2
-        hist = self._u[:, m:m + r - 1]          # u[m-r+1 .. m-1]
+        if m - self._acc_off >= self._acc.shape[1]:
+            self._acc, self._acc_off = _fit_columns(self._acc, self._acc_off, m, m + 1,
+                                                    self._acc_hi, self.n_max + 1, True)
+        uo = m - self._u_off
+        hist = self._u[:, uo:uo + r - 1]        # u[m-r+1 .. m-1]
         if self._shared:
             near = hist @ self._wnear
         else:
             near = np.einsum("bj,bj->b", hist, self._wnear_rows)
-        return near + self._acc[:, m]
+        return near + self._acc[:, m - self._acc_off]
 
     def _level(self, s, m):
         """Add the contribution of block ``u[m-s .. m-1]`` through lags [s, 2s)."""
@@ -595,10 +739,17 @@ class FastHistory(HistoryEngine):
             return
         r = self._r
         n2 = 2 * s
-        c0 = m - s + r - 1                     # column of u[m-s]
+        c0 = m - s + r - 1 - self._u_off       # column of u[m-s]
         end = min(m + n2 - 1, self.n_max + 1)  # outputs m .. end-1
         width = end - m
-        spec = self._spec.get(s)
+        if end - self._acc_off > self._acc.shape[1]:
+            self._acc, self._acc_off = _fit_columns(self._acc, self._acc_off, m, end,
+                                                    self._acc_hi, self.n_max + 1, True)
+        self._acc_hi = max(self._acc_hi, end)
+        a0 = m - self._acc_off
+        if self._w_u.shape[1] < n2:
+            self._grow_weights(max(n2, 2 * self._w_u.shape[1]))
+        spec = self._spectrum(s)
         rows = max(1, min(B, self._chunk_bytes // (16 * s)))
         for b0 in range(0, B, rows):
             b1 = min(B, b0 + rows)
@@ -611,15 +762,16 @@ class FastHistory(HistoryEngine):
                      else _fft.rfft(self._w_u[sel, s:n2], n2, axis=-1, workers=self._workers))
             X *= W
             y = _fft.irfft(X, n2, axis=-1, workers=self._workers, overwrite_x=True)
-            self._acc[b0:b1, m:end] += y[:, :width]
+            self._acc[b0:b1, a0:a0 + width] += y[:, :width]
 
     def _keep(self, mask, used):
-        # copy only the live parts: samples pushed so far, pending far sums
+        # copy only the live parts: the samples the next push and levels read,
+        # the pending far sums in columns n+1 .. acc_hi-1
         n, r = self.n, self._r
-        top = self._levels[-1] if self._levels else 0
-        hi = max(n + 1, min(self.n_max + 1, n + 2 * top))  # pending sums in (n, hi)
-        self._u = _compact_rows(self._u, mask, 0, n + r - 1)
-        self._acc = _compact_rows(self._acc, mask, n + 1, hi)
+        uoff, aoff = self._u_off, self._acc_off
+        self._u = _keep_rows(self._u, mask, max(0, n + r - 1 - self._u_window - uoff),
+                             n + r - 1 - uoff)
+        self._acc = _keep_rows(self._acc, mask, n + 1 - aoff, self._acc_hi - aoff)
         if len(used) != self._w_u.shape[0]:
             self._w_u = self._w_u[used]
             self._wnear_u = self._wnear_u[used]

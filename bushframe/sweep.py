@@ -284,9 +284,13 @@ def estimate_memory(model: Model, n_rows: int, settings: RK4GLSettings | None = 
     """Bytes a sweep of ``n_rows`` rows needs in one batch (worst case).
 
     For RK4/GL this is the Grünwald-Letnikov history: ``rows x steps x
-    fractional elements x 16`` bytes with ``steps = max_periods x N_h`` (the
-    engines reserve the whole run, whether or not the history is truncated),
-    plus the per-period work arrays.
+    fractional elements x 16`` bytes with ``steps = max_periods x N_h``, plus
+    the per-period work arrays. The history engines grow their buffers as
+    samples arrive (:mod:`bushframe.gl`), so a sweep whose rows settle early
+    uses far less (the default IV-1 sweep: 34 of 400 periods, about 0.2 GB
+    peak instead of this bound of about 1.9 GB); the bound is what a batch needs if
+    its slowest row runs to ``max_periods``, and is what chunking and the
+    refusal of too-large sweeps use.
     """
     return _row_bytes(model, method, settings)[0] * n_rows
 
