@@ -209,15 +209,19 @@ def test_worker_processes_hand_back_rows_in_flight(iv1, full_rk, monkeypatch):
     assert not p.converged[~p.done].any()
 
 
-def _sigint_run(tmp_path, extra, delay):
-    out = tmp_path / f"o{delay:.2f}"
-    cmd = [sys.executable, "-m", "bushframe.cli", "run", str(MODEL_DEFS / "IV-1.yaml"), "--points-per-period", "128",
-           "--tolerance", "1e-6", "--freqs", "1:40:1", "--amplitudes", "0.1,2", "--out", str(out), "--no-plot", *extra]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+def _cmd(out, extra):
+    return [sys.executable, "-m", "bushframe.cli", "run", str(MODEL_DEFS / "IV-1.yaml"), "--points-per-period", "128",
+            "--tolerance", "1e-6", "--freqs", "1:40:1", "--amplitudes", "0.1,2", "--out", str(out), "--no-plot",
+            *extra]
+
+
+def _sigint_run(out, extra, delay):
+    proc = subprocess.Popen(_cmd(out, extra), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
     time.sleep(delay)
     os.killpg(proc.pid, signal.SIGINT)
     _, stderr = proc.communicate(timeout=120)
-    return proc.returncode, stderr, out
+    return proc.returncode, stderr
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
@@ -225,30 +229,41 @@ def _sigint_run(tmp_path, extra, delay):
 def test_real_sigint_mid_chunk_keeps_finished_points(tmp_path, extra):
     """SIGINT to the process group of a running `bushframe run` whose chunks are still solving.
 
-    The signal time is not known in advance (machine load): it starts at
-    2.5 s and moves until the interrupt lands while some but not all points
-    have finished (three tries).
+    When the signal must come is not known in advance (machine load): an
+    uninterrupted run gives the whole duration, then the signal time is
+    bisected between "nothing had finished" and "the run had completed" until
+    it lands while some but not all points have finished (at most five tries).
     """
-    delay = 2.5
-    for _ in range(3):
-        rc, stderr, out = _sigint_run(tmp_path, extra, delay)
+    t0 = time.monotonic()
+    done = subprocess.run(_cmd(tmp_path / "full", extra), capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    lo, hi = 0.0, time.monotonic() - t0
+    delay = 0.75 * hi
+    for attempt in range(5):
+        out = tmp_path / f"o{attempt}"
+        rc, stderr = _sigint_run(out, extra, delay)
         if rc == 0:
-            delay *= 0.6
-            continue
-        assert rc == 130, stderr
-        assert "Traceback" not in stderr and "Warning" not in stderr, stderr
-        if "before any point" in stderr:
-            delay *= 1.6
-            continue
-        rows = _csv_rows(out / "stiffness.partial.csv")
-        assert 0 < len(rows) < 80
-        assert f"interrupted: {len(rows)} of 80 points had finished" in " ".join(stderr.split())
-        assert all(r["converged"] in ("true", "false") and r["k_real_n_per_m"] != "nan" for r in rows)
-        rec = json.loads((out / "run.partial.json").read_text())
-        assert rec["complete"] is False and rec["n_points"] == len(rows)
-        assert not (out / "stiffness.csv").exists()
-        return
-    pytest.skip("the interrupt never landed while points were in flight")
+            hi = delay
+        else:
+            assert rc == 130, stderr
+            assert "Traceback" not in stderr and "Warning" not in stderr, stderr
+            if "before any point" in stderr:
+                lo = delay
+            else:
+                rows = _csv_rows(out / "stiffness.partial.csv")
+                assert 0 < len(rows) < 80
+                assert f"interrupted: {len(rows)} of 80 points had finished" in " ".join(stderr.split())
+                assert all(r["converged"] in ("true", "false") and r["k_real_n_per_m"] != "nan" for r in rows)
+                complete = {(r["amplitude_pp_mm"], r["frequency_hz"]): r
+                            for r in _csv_rows(tmp_path / "full" / "stiffness.csv")}
+                for r in rows:   # the same numbers as the uninterrupted run
+                    assert r == complete[(r["amplitude_pp_mm"], r["frequency_hz"])]
+                rec = json.loads((out / "run.partial.json").read_text())
+                assert rec["complete"] is False and rec["n_points"] == len(rows)
+                assert not (out / "stiffness.csv").exists()
+                return
+        delay = 0.5 * (lo + hi)
+    pytest.skip(f"the interrupt never landed while points were in flight (last window {lo:.2f}-{hi:.2f} s)")
 
 
 # --- property: wherever the interrupt lands, the kept rows are the rows of the complete run ---------------
