@@ -189,3 +189,63 @@ class Network:
                                  f"to it, so the element carries no {'force' if doms.get(n) == 'mechanical' else 'flow'}",
                                  (f"did you mean {sugg!r}? " if sugg else "")
                                  + "connect the node to a second element, or name 'ground' if it is the datum")
+        self._check_inertance_loops()
+
+    def _check_inertance_loops(self) -> None:
+        """Refuse a closed loop made of inertances alone.
+
+        Around such a loop the pressures cancel, so ``sum I_k dq_k/dt = 0``:
+        the circulating flow ``sum I_k q_k`` is conserved, undamped and not
+        determined by the excitation (the periodic steady state is not unique).
+        Every real track has a resistance in series.
+        """
+        from .element import InertanceElement  # noqa: PLC0415
+
+        parent: dict[str, str] = {}
+
+        def root(n: str) -> str:
+            parent.setdefault(n, n)
+            while parent[n] != n:
+                parent[n] = parent[parent[n]]
+                n = parent[n]
+            return n
+
+        inert = [el for el in self.elements if isinstance(el.element, InertanceElement)]
+        edges: list[tuple[ElementInstance, str, str]] = []
+        for el in inert:
+            for group, (a, b) in el.ports.items():
+                edges.append((el, a, b))
+                ra, rb = root(a), root(b)
+                if ra != rb:
+                    parent[ra] = rb
+                    continue
+                # the loop: the path a .. b through the inertances seen so far, plus this one
+                loop = _tree_path([(e, x, y) for e, x, y in edges[:-1]], a, b) + [el.name]
+                raise self.error(el.path + (group,),
+                                 f"inertances {', '.join(map(repr, loop))} form a closed loop of inertances alone: "
+                                 f"the flow circulating around it is undamped and not determined by the excitation",
+                                 "put the track's resistance in series in the loop (a 'resistor' or "
+                                 "'turbulent_resistor' between an inertance and the next node), or merge "
+                                 "parallel inertances into one")
+
+
+def _tree_path(edges: list, a: str, b: str) -> list[str]:
+    """Element names on the path from node ``a`` to node ``b`` through ``edges`` (a forest)."""
+    adj: dict[str, list[tuple[str, str]]] = {}
+    for el, x, y in edges:
+        adj.setdefault(x, []).append((y, el.name))
+        adj.setdefault(y, []).append((x, el.name))
+    prev: dict[str, tuple[str, str] | None] = {a: None}
+    stack = [a]
+    while stack:
+        n = stack.pop()
+        for m, name in adj.get(n, ()):
+            if m not in prev:
+                prev[m] = (n, name)
+                stack.append(m)
+    names: list[str] = []
+    n = b
+    while prev.get(n) is not None:
+        n, name = prev[n]
+        names.append(name)
+    return names[::-1]

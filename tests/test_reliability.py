@@ -114,6 +114,11 @@ MODEL_CASES = {
     "inertance_only_node": (IV1.replace("type: turbulent_resistor, between: [track, chamber2], xi: xi_R, beta: beta_R}",
                                         "type: inertance, between: [track, chamber2], I: I_i}"),
                             ["cannot be assembled", "pressure is not determined"], None),
+    "inertance_loop": (IV1.replace("excitation: {node: sleeve}",
+                                   "  - {name: bypass, type: inertance, between: [chamber1, track], I: I_i}\n"
+                                   "excitation: {node: sleeve}"),
+                       ["'track_inertance', 'bypass'", "closed loop of inertances", "resistance in series"],
+                       "name: bypass"),
     "excitation_hydraulic": (IV1.replace("excitation: {node: sleeve}", "excitation: {node: chamber1}"),
                              ["hydraulic node"], "excitation"),
     "excitation_unknown": (IV1.replace("excitation: {node: sleeve}", "excitation: {node: slev}"),
