@@ -185,6 +185,32 @@ def _sigterm_as_interrupt():
         signal.signal(signal.SIGTERM, old)
 
 
+@contextlib.contextmanager
+def _interrupts_deferred():
+    """Hold Ctrl-C / SIGTERM while a set of output files is written; raise KeyboardInterrupt after it.
+
+    Each file is already replaced atomically; this keeps the set consistent
+    (no new ``stiffness.csv`` beside an old ``run.json``).
+    """
+    got: list[int] = []
+
+    def handler(signum, frame):
+        got.append(signum)
+    sigs = [signal.SIGINT] + ([signal.SIGTERM] if hasattr(signal, "SIGTERM") else [])
+    try:
+        old = {sg: signal.signal(sg, handler) for sg in sigs}
+    except (ValueError, OSError):  # not the main thread
+        yield got
+        return
+    try:
+        yield got
+    finally:
+        for sg, h in old.items():
+            signal.signal(sg, h)
+    if got:
+        raise KeyboardInterrupt
+
+
 class _Progress:
     """A rich progress bar on stderr when it is a terminal (and not --quiet); otherwise silent."""
 
@@ -368,10 +394,13 @@ def run(
             p = exc.partial
             k = len(p.done_rows)
             if k and not (partial_written and partial_written[-1] == k):
-                try:  # the points finished since the last chunk (atomic: a second Ctrl-C cannot truncate it)
-                    write_partial(p, model, out_dir, fmt=fmt, extra=extra)
-                    partial_written.append(k)
-                except (BushframeError, OSError, KeyboardInterrupt) as why:
+                try:  # the points finished since the last chunk; a second Ctrl-C waits for the files
+                    with _interrupts_deferred():
+                        write_partial(p, model, out_dir, fmt=fmt, extra=extra)
+                        partial_written.append(k)
+                except KeyboardInterrupt:
+                    pass
+                except (BushframeError, OSError) as why:
                     err.print(f"could not write the partial results: {why}")
             if k and partial_written and partial_written[-1] == k:
                 err.print(f"interrupted: {k} of {n_rows} points had finished; kept in "
@@ -381,7 +410,16 @@ def run(
                 err.print(f"interrupted before any point had finished; nothing written, "
                           f"complete results in {out_dir} (if any) are unchanged")
             raise typer.Exit(EXIT_INTERRUPT)
-        paths = write_results(res, model, out_dir, data=measured, plot=not no_plot, extra=extra, fmt=fmt)
+        except KeyboardInterrupt:  # before the sweep had started solving
+            err.print(f"interrupted before any point had finished; nothing written, "
+                      f"complete results in {out_dir} (if any) are unchanged")
+            raise typer.Exit(EXIT_INTERRUPT) from None
+        try:
+            with _interrupts_deferred():
+                paths = write_results(res, model, out_dir, data=measured, plot=not no_plot, extra=extra, fmt=fmt)
+        except KeyboardInterrupt:
+            err.print(f"interrupted; the sweep had finished and its complete results were written to {out_dir}")
+            raise typer.Exit(EXIT_INTERRUPT) from None
     n_bad = int(np.sum(~res.converged))
     if not quiet:
         err.print(f"{len(res.K) - n_bad}/{len(res.K)} points converged in {res.elapsed_s:.2f} s; wrote "

@@ -215,33 +215,43 @@ def _cmd(out, extra):
             *extra]
 
 
-def _sigint_run(out, extra, delay):
+def _sigint_run(out, extra, delay, how):
     proc = subprocess.Popen(_cmd(out, extra), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     time.sleep(delay)
-    os.killpg(proc.pid, signal.SIGINT)
+    if how == "sigint-group":      # Ctrl-C in a terminal: every process of the group gets SIGINT
+        os.killpg(proc.pid, signal.SIGINT)
+    else:                          # a batch scheduler: SIGTERM to the main process only
+        proc.send_signal(signal.SIGTERM)
     _, stderr = proc.communicate(timeout=120)
     return proc.returncode, stderr
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
-@pytest.mark.parametrize("extra", [[], ["--jobs", "2"]], ids=["one-job", "two-jobs"])
-def test_real_sigint_mid_chunk_keeps_finished_points(tmp_path, extra):
-    """SIGINT to the process group of a running `bushframe run` whose chunks are still solving.
+@pytest.mark.parametrize("extra, how", [([], "sigint-group"), (["--jobs", "2"], "sigint-group"),
+                                        (["--jobs", "2"], "sigterm-parent")],
+                         ids=["one-job", "two-jobs", "two-jobs-sigterm"])
+def test_real_sigint_mid_chunk_keeps_finished_points(tmp_path, extra, how):
+    """SIGINT to the process group (or SIGTERM to the main process) of a running `bushframe run`
+    whose chunks are still solving.
 
     When the signal must come is not known in advance (machine load): an
     uninterrupted run gives the whole duration, then the signal time is
-    bisected between "nothing had finished" and "the run had completed" until
-    it lands while some but not all points have finished (at most five tries).
+    bisected between "nothing had finished" (at first: the start-up time,
+    imports and model file) and "the run had completed" until it lands while
+    some but not all points have finished (at most five tries).
     """
-    t0 = time.monotonic()
+    t0 = time.monotonic()   # start-up (imports, model file): a signal before the CLI runs is not the subject
+    subprocess.run([sys.executable, "-m", "bushframe.cli", "validate", str(MODEL_DEFS / "IV-1.yaml")],
+                   capture_output=True, timeout=300)
+    t1 = time.monotonic()
     done = subprocess.run(_cmd(tmp_path / "full", extra), capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    lo, hi = 0.0, time.monotonic() - t0
-    delay = 0.75 * hi
+    lo, hi = t1 - t0, time.monotonic() - t1
+    delay = lo + 0.75 * (hi - lo)
     for attempt in range(5):
         out = tmp_path / f"o{attempt}"
-        rc, stderr = _sigint_run(out, extra, delay)
+        rc, stderr = _sigint_run(out, extra, delay, how)
         if rc == 0:
             hi = delay
         else:
@@ -302,3 +312,27 @@ def test_interrupt_anywhere_keeps_exactly_the_finished_rows(ii_full, k, chunk, m
     np.testing.assert_allclose(res.K[d], full.K[d], rtol=1e-12)
     assert np.array_equal(res.converged[d], full.converged[d])
     assert not res.converged[~d].any() and np.isnan(res.K[~d]).all()
+
+
+def test_interrupt_while_writing_results_keeps_the_set_consistent(tmp_path, monkeypatch):
+    """Ctrl-C while the output files are written waits for all of them: stiffness.csv and run.json agree."""
+    import hashlib
+
+    import bushframe.output as output_mod
+
+    real = output_mod.write_results
+
+    def write_with_sigint(*a, **k):
+        os.kill(os.getpid(), signal.SIGINT)     # arrives while the files are being written
+        return real(*a, **k)
+
+    monkeypatch.setattr(output_mod, "write_results", write_with_sigint)
+    out = tmp_path / "o"
+    res = RUNNER.invoke(app, ["run", str(MODEL_DEFS / "II.yaml"), "--freqs", "1:20:1", "--out", str(out),
+                              "--no-plot"])
+    assert res.exit_code == 130, res.output
+    assert "complete results were written" in " ".join(res.output.split())
+    rec = json.loads((out / "run.json").read_text())
+    assert rec["complete"] is True
+    assert rec["outputs"]["stiffness.csv"] == hashlib.sha256((out / "stiffness.csv").read_bytes()).hexdigest()
+    assert len(_csv_rows(out / "stiffness.csv")) == 80
