@@ -91,7 +91,8 @@ def fit_command(
 
       bushframe fit model_defs/IV-1.yaml --data examples/data/measured_dynamic_stiffness.csv --vary k_r,eta_c,mu_c
     """
-    from .cli import EXIT_INTERRUPT, EXIT_NOT_CONVERGED, _fail, _guard, err, parse_amplitudes  # noqa: PLC0415
+    from .cli import (EXIT_INTERRUPT, EXIT_NOT_CONVERGED, _fail, _guard, _interrupts_deferred,  # noqa: PLC0415
+                      err, parse_amplitudes)
     from .data import load_measured  # noqa: PLC0415
     from .errors import BushframeError, InputError  # noqa: PLC0415
     from .fit import PerAmplitudeFit, default_method, fit, hb_available, write_fit  # noqa: PLC0415
@@ -141,7 +142,8 @@ def fit_command(
         with _guard(verbose):
             res = fit(model, measured, vary=names, per_amplitude=per_amplitude, method=meth, settings=settings,
                       max_nfev=max_nfev, K0=K0, amplitudes=amps, progress=progress)
-            paths = write_fit(res, out_dir, plot=not no_plot)
+            with _interrupts_deferred():  # the fitted files form one consistent set
+                paths = write_fit(res, out_dir, plot=not no_plot)
     except (BushframeError, KeyError) as exc:
         _fail(exc)
     except KeyboardInterrupt:
