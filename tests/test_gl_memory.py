@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_gl import abs_sums  # the error scale of the GL sums, shared with the engine tests
 
 from bushframe.gl import (
     DirectHistory,
@@ -40,19 +41,6 @@ def held_bytes(engine) -> int:
                 if isinstance(a, np.ndarray):
                     add(a)
     return total
-
-
-def abs_sums(u, alpha, n_j):
-    """S(m) = sum_{j=1}^{min(m, n_j)} |w_j u[m - j]|, shape (B, N + 1)."""
-    B, N = u.shape
-    L = N if n_j is None else min(N, n_j)
-    w = np.abs(gl_weights(np.broadcast_to(alpha, (B,)), L + 1))
-    w[:, 0] = 0.0
-    out = np.zeros((B, N + 1))
-    for b in range(B):
-        c = np.convolve(np.abs(u[b]), w[b])[:N + 1]
-        out[b, :c.size] = c
-    return out
 
 
 def push_with_drops(engines, u, drops):
