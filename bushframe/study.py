@@ -428,10 +428,17 @@ def run_study(data, out_dir, *, quick: bool = False, method: str | None = None, 
     def nl_fit(name, model):
         t1 = time.perf_counter()
         log(f"fitting {name} jointly ({nl_method}) ...")
+        best = [None]
+
+        def progress(e):
+            """The best cost so far, once per LM iteration (at each Jacobian)."""
+            if e.get("event") == "residual":
+                best[0] = e["cost"] if best[0] is None else min(best[0], e["cost"])
+            elif e.get("event") == "jacobian" and best[0] is not None:
+                log(f"  {name}: iteration {e['njev']}, best cost {best[0]:.5g}")
+
         r = fit(model, dset, vary=nl_vary.get(name), method=nl_method, settings=settings,
-                max_nfev=opts.nonlinear_max_nfev, final_jacobian=opts.final_jacobian,
-                progress=lambda e: log(f"  {name}: evaluation {e['nfev']}, cost {e['cost']:.5g}")
-                if e.get("event") == "residual" else None)
+                max_nfev=opts.nonlinear_max_nfev, final_jacobian=opts.final_jacobian, progress=progress)
         r.start_model = models[name]
         write_fit(r, out / "fits" / name)
         timings[f"{name} (joint fit, {nl_method})"] = time.perf_counter() - t1
