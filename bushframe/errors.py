@@ -40,6 +40,7 @@ class InputError(BushframeError, ValueError):
 
     @property
     def where(self) -> str:
+        """``file:line:column`` (as far as known) of the offending input."""
         parts = [self.file or "<input>"]
         if self.line is not None:
             parts.append(str(self.line))

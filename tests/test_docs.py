@@ -184,7 +184,7 @@ def test_model_file_example_validates():
 
 
 API_MODULES = ["bushframe.model", "bushframe.sweep", "bushframe.element", "bushframe.registry",
-               "bushframe.parameters", "bushframe.data", "bushframe.testing"]
+               "bushframe.parameters", "bushframe.data", "bushframe.testing", "bushframe.errors"]
 
 
 def test_api_page_lists_the_modules():
