@@ -5,7 +5,12 @@
   against one evaluation per set, for model II (tf, 9 free parameters, the
   200-point shipped data set) and model IV-1 (rk4gl and, when available, hb;
   10 free parameters, 2 amplitudes x 10 frequencies);
-* ``fit``: the per-amplitude fit of model II to the shipped data set (tf).
+* ``fit``: the per-amplitude fit of model II to the shipped data set (tf);
+* ``hb_jacobian_warm``: one LM Jacobian of the IV-1 hb fit (k_r, eta_c,
+  mu_c, xi_R; 0.1 and 2 mm x 50 frequencies of the shipped data; step
+  2e-3 in both), the perturbed sets solved cold (full refinement,
+  ``warm_start=False``) or warm-started from the base evaluation's state
+  (the default).
 
 Run::
 
@@ -23,7 +28,7 @@ import numpy as np
 import pytest
 
 from bushframe.data import load_measured
-from bushframe.fit import Evaluator, fit, hb_available, resolve_vary
+from bushframe.fit import Evaluator, _Problem, _scaling, fit, hb_available, resolve_vary, static_stiffness
 from bushframe.model import load_model
 
 from conftest import MODEL_DEFS, ROOT
@@ -87,6 +92,29 @@ def test_fit_II_per_amplitude(benchmark):
     res = benchmark.pedantic(lambda: fit(model, data, vary=keys, per_amplitude=True), rounds=3, iterations=1)
     assert res.success
     benchmark.extra_info.update(rms={f"{a * 1e3:g}mm": v for a, v in res.rms.items()})
+
+
+def hb_jacobian_problem(warm: bool, keys=("k_r", "eta_c", "mu_c", "xi_R")):
+    """The fitter's problem for IV-1 (hb, default settings) at 0.1 and 2 mm, its base already evaluated."""
+    model = load_model(MODEL_DEFS / "IV-1.yaml")
+    d = load_measured(DATA)
+    sel = np.isin(np.round(d.amplitude_pp_m * 1e3, 6), [0.1, 2.0])
+    ev = Evaluator(model, d.amplitude_pp_m[sel], d.frequency_hz[sel], "hb")
+    scl, _ = _scaling(model, list(keys))
+    prob = _Problem(ev, scl, d.K[sel], static_stiffness(model, d), 2e-3, warm_start=warm)
+    u0 = np.zeros(len(keys))
+    prob.fun(u0)
+    return prob, u0
+
+
+@pytest.mark.skipif(not hb_available(), reason="bushframe.solvers.hb not available")
+@pytest.mark.parametrize("warm", [False, True], ids=["cold", "warm"])
+def test_hb_jacobian_warm(benchmark, warm):
+    benchmark.group = "fit Jacobian, IV-1 hb, 4 sets x 100 points"
+    prob, u0 = hb_jacobian_problem(warm)
+    J = benchmark.pedantic(lambda: prob.jac(u0), rounds=3, iterations=1)
+    assert np.all(np.isfinite(J))
+    benchmark.extra_info.update(warm=warm, sets=len(u0), points=prob.ev.n)
 
 
 def table(cases=CASES) -> str:

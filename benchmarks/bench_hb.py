@@ -6,7 +6,11 @@ The target case is model IV-1 (cubic chamber springs, tanh friction with
 :func:`bushframe.solvers.hb.solve_hb` with the default settings
 (``k_tol = 1e-5``). Looser tolerances (1e-4, used by the fitter, and 1e-3)
 and the linear model II show how the cost splits between the nonlinear
-resolution and the fixed work. Run::
+resolution and the fixed work. ``test_iv1_warm_start`` times the rows of a
+finite-difference Jacobian: every parameter 0.2 % up, solved cold (full
+refinement ladder) and warm-started from the base solution at its (H, M)
+without refinement (``solve_hb(start=..., refine=False)``), as the fitter
+does. Run::
 
     python -m pytest benchmarks/bench_hb.py --benchmark-enable -q
     python -m pytest benchmarks/bench_hb.py --benchmark-enable -q --benchmark-timer time.process_time
@@ -23,7 +27,7 @@ import time
 import numpy as np
 import pytest
 
-from bushframe.solvers.hb import HBSettings, solve_hb
+from bushframe.solvers.hb import HBSettings, HBStart, solve_hb
 
 from conftest import AMPLITUDES, FREQUENCIES
 
@@ -74,3 +78,45 @@ def test_linear_ii_default_sweep(benchmark, batch):
     err = float(np.max(np.abs(r.K - K_tf) / np.abs(K_tf)))
     benchmark.extra_info["max_rel_error_vs_tf"] = err
     assert err < 1e-9
+
+
+#: the parameters perturbed in test_iv1_warm_start (each 0.2 % up, as in a forward-difference Jacobian)
+WARM_KEYS = ("k_r", "eta_c", "mu_c", "xi_R")
+
+
+def jacobian_batch(name="IV-1", keys=WARM_KEYS, rel=2e-3, amplitudes=(1e-4, 2e-3), freqs=FREQUENCIES):
+    """(asm, base prep, perturbed prep, f, a, tiled f, tiled a) of one forward-difference Jacobian's rows."""
+    from bushframe.model import load_model
+    from bushframe.sweep import batch_grid
+
+    from conftest import MODEL_DEFS
+
+    m = load_model(MODEL_DEFS / f"{name}.yaml")
+    asm = m.assembly()
+    amp, f = batch_grid(amplitudes, freqs)
+    base = m.parameters.evaluate(amp)
+    sets = [m.with_values({k: m.parameters[k].value * (1 + rel)}).parameters.evaluate(amp) for k in keys]
+    stacked = {k: np.concatenate([s[k] for s in sets]) for k in base}
+    n = len(keys)
+    return (asm, asm.prepare(base, len(amp)), asm.prepare(stacked, n * len(amp)), f, amp,
+            np.tile(f, n), np.tile(amp, n))
+
+
+@pytest.mark.parametrize("mode", ["cold", "warm"])
+def test_iv1_warm_start(benchmark, mode):
+    benchmark.group = "HB, IV-1 Jacobian rows, 4 sets x 100 points"
+    asm, pb, pp, f, a, ft, at = jacobian_batch()
+    st = HBSettings(k_tol=1e-4)
+    base = solve_hb(asm, pb, f, a, st)
+    assert base.converged.all()
+    start = base.state.take(np.tile(np.arange(len(f)), len(ft) // len(f))) if mode == "warm" else None
+    out = {}
+
+    def once():
+        out["r"] = solve_hb(asm, pp, ft, at, st, start=start, refine=False)
+
+    benchmark.pedantic(once, rounds=3, iterations=1, warmup_rounds=1)
+    r = out["r"]
+    assert r.converged.all()
+    benchmark.extra_info.update(mode=mode, rows=int(pp.B),
+                                newton_iterations_total=int(r.diagnostics["iterations"].sum()))

@@ -25,7 +25,15 @@ element parameter the model parameter feeds.
 Jacobian. Finite differences in ``u``; all perturbed parameter sets are
 evaluated in ONE batched model evaluation whose rows are (parameter set x
 measured point): :meth:`Assembly.stiffness` for ``tf``, ``solve_rk4gl`` for
-``rk4gl``, ``solve_hb`` for ``hb``.
+``rk4gl``, ``solve_hb`` for ``hb``. With ``hb`` the residual evaluation at
+the current parameters resolves ``K`` to ``k_tol`` (full refinement) and
+keeps each point's final harmonic-balance state; the perturbed sets are
+warm-started from it and solved by Newton at the base point's harmonics and
+instants, without refinement (a point whose warm Newton iteration fails is
+solved cold). Base and perturbed ``K`` then share one discretisation, so
+their difference carries no jump from a change of ``(H, M)``, and each
+perturbed row costs a few Newton iterations instead of the refinement
+ladder.
 
 Uncertainty. At the solution a central-difference Jacobian ``J`` (scaled
 units) gives the covariance ``s^2 (J^T J)^-1`` with the residual variance
@@ -83,7 +91,23 @@ FIT_METHODS = ("tf", "rk4gl", "hb")
 PENALTY = 1.0e3
 
 #: Finite-difference steps in scaled units (relative): (LM Jacobian, final central Jacobian).
-_DIFF_STEPS = {"tf": (1e-6, 1e-4), "hb": (2e-3, 1e-2), "rk4gl": (1e-3, 1e-2)}
+#:
+#: hb: the perturbed sets are warm-started on the base point's discretisation (H, M) (see
+#: :meth:`_Problem.jac`), so a difference no longer jumps where a cold solve would settle on
+#: another (H, M) (a jump of up to ~k_tol in K, divided by the step; this is why cold
+#: differences needed the large step 2e-3). What remains is the truncation error, measured on
+#: IV-1 (k_r, eta_c, mu_c, xi_R; 0.1 and 2 mm x 50 frequencies) against central differences of
+#: the same discretisation: about 0.4 h per column (8e-4 at h = 2e-3, 2e-4 at 5e-4, 4e-5 at
+#: 1e-4; no noise floor down to 1e-4), so the LM step is 5e-4, where LM needed fewer
+#: evaluations than at 2e-3 (IV-1 fits: 15 -> 8 residual evaluations; the study's joint fit
+#: reached the cold-start fit's final cost in 119 s instead of 167 s). A warm row that falls back to a cold
+#: solve can still mix discretisations; fits record how many did (``warm_start_fallbacks``).
+#: Against the derivative of the resolved K all these Jacobians differ by the k_tol = 1e-4
+#: discretisation (about 5e-3 in the eta_c and xi_R columns), which no step changes. The
+#: final central Jacobian (uncertainty only) keeps 1e-2 (truncation error below 5e-4).
+_DIFF_STEPS = {"tf": (1e-6, 1e-4), "hb": (5e-4, 1e-2), "rk4gl": (1e-3, 1e-2)}
+#: hb without warm starts (``fit(..., warm_start=False)``): the former steps, large against the jumps.
+_DIFF_STEPS_HB_COLD = (2e-3, 1e-2)
 #: Relative singular value below which a direction counts as non-identifiable [-].
 _RCOND = {"tf": 1e-6, "hb": 1e-4, "rk4gl": 1e-4}
 
@@ -263,12 +287,17 @@ class EvalBatch:
         '' or why a point could not be evaluated.
     min_pressure : ndarray (P, n)
         Lowest node pressure over the period [Pa] (rk4gl, hb; NaN if unknown).
+    state : list of HBStart, optional
+        hb only: per set, the final harmonic-balance state of each of the
+        ``n`` points (``None`` entries where not evaluated or not converged),
+        the warm start of :meth:`Evaluator.evaluate` for nearby sets.
     """
 
     K: np.ndarray
     ok: np.ndarray
     reason: np.ndarray
     min_pressure: np.ndarray
+    state: list | None = None
 
 
 class Evaluator:
@@ -303,6 +332,9 @@ class Evaluator:
         self.n_sets = 0      #: parameter sets evaluated so far
         self.n_batches = 0   #: batched solver calls so far
         self.solver_time = 0.0
+        self._batch_state = None   #: hb: HBStart of the rows of the last batch (handed from _solve)
+        self.n_warm = 0            #: hb: rows evaluated warm-started from a given state so far
+        self.n_warm_fallback = 0   #: hb: of those, rows whose warm Newton failed and were solved cold
 
     @property
     def n(self) -> int:
@@ -325,7 +357,7 @@ class Evaluator:
             vals[name] = p.evaluate(self.amp)
         return vals
 
-    def evaluate(self, sets: list[dict[str, float]], rows: list | None = None) -> EvalBatch:
+    def evaluate(self, sets: list[dict[str, float]], rows: list | None = None, start=None) -> EvalBatch:
         """Evaluate parameter sets (entry key -> SI value) in ONE batched solver call.
 
         Parameters
@@ -335,14 +367,30 @@ class Evaluator:
         rows : list of (array of int or None), optional
             Per set, the points to evaluate (default all); the others are
             returned with ``ok = False`` and reason ``'not evaluated'``.
+        start : HBStart, optional
+            hb only: a harmonic-balance state per point (``n`` rows, e.g.
+            ``EvalBatch.state[0]`` of a base set). Every set's rows are then
+            solved by Newton from their point's state at its harmonics and
+            instants, without refinement (``solve_hb(..., refine=False)``);
+            points without a state, and those whose warm Newton iteration
+            fails, are solved cold with full refinement.
         """
         P, n = len(sets), self.n
         K = np.zeros((P, n), dtype=complex)
         ok = np.zeros((P, n), dtype=bool)
         reason = np.full((P, n), "not evaluated", dtype=object)
         pmin = np.full((P, n), np.nan)
+        if start is not None and self.method != "hb":
+            raise ValueError(f"a warm start applies to method 'hb' only, not {self.method!r}")
+        if start is not None and len(start) != n:
+            raise ValueError(f"start has {len(start)} rows, the evaluator {n} points")
+        state = None
+        if self.method == "hb":
+            from .solvers.hb import HBStart  # noqa: PLC0415
+
+            state = [HBStart.empty(n) for _ in range(P)]
         if P == 0:
-            return EvalBatch(K, ok, reason, pmin)
+            return EvalBatch(K, ok, reason, pmin, state)
         idx = [np.arange(n) if rows is None or rows[i] is None else np.asarray(rows[i], dtype=int)
                for i in range(P)]
         vals = [self.values_for(s) for s in sets]
@@ -363,7 +411,13 @@ class Evaluator:
         if good:
             amp = np.concatenate([self.amp[idx[i]] for i in good])
             freq = np.concatenate([self.freq[idx[i]] for i in good])
-            Kf, okf, rf, pf = self._solve(prep, amp, freq)
+            self._batch_state = None
+            if start is None:
+                Kf, okf, rf, pf = self._solve(prep, amp, freq)
+            else:
+                rows_start = start.take(np.concatenate([idx[i] for i in good]))
+                Kf, okf, rf, pf = self._solve(prep, amp, freq, start=rows_start)
+            bstate, self._batch_state = self._batch_state, None
             off = 0
             for i in good:
                 m = idx[i].size
@@ -371,17 +425,28 @@ class Evaluator:
                 ok[i, idx[i]] = okf[off:off + m]
                 reason[i, idx[i]] = rf[off:off + m]
                 pmin[i, idx[i]] = pf[off:off + m]
+                if state is not None and bstate is not None:
+                    for q, j in enumerate(idx[i]):
+                        if okf[off + q]:
+                            state[i].Z[j], state[i].Y[j] = bstate.Z[off + q], bstate.Y[off + q]
                 off += m
+            if state is not None:
+                state = [type(st)(st.Z, st.Y) for st in state]   # harmonics/samples of the filled rows
         self.n_sets += P
         K[~ok] = 0.0
-        return EvalBatch(K, ok, reason, pmin)
+        return EvalBatch(K, ok, reason, pmin, state)
 
     def _prepare(self, vals: list[dict], idx: list[np.ndarray]):
         stacked = {k: np.concatenate([v[k][i] for v, i in zip(vals, idx)]) for k in vals[0]}
         return self.asm.prepare(stacked, int(sum(i.size for i in idx)))
 
-    def _solve(self, prep, amp: np.ndarray, freq: np.ndarray):
-        """K [N/m], ok, reason and minimum pressure [Pa] of every row of one batch (rows: set x point)."""
+    def _solve(self, prep, amp: np.ndarray, freq: np.ndarray, start=None):
+        """K [N/m], ok, reason and minimum pressure [Pa] of every row of one batch (rows: set x point).
+
+        hb: ``start`` (an HBStart aligned with the rows) warm-starts the rows
+        that have a state, without refinement; the batch's final states are
+        left in ``self._batch_state``.
+        """
         B = amp.size
         t0 = time.perf_counter()
         reason = np.full(B, "", dtype=object)
@@ -410,7 +475,16 @@ class Evaluator:
                 from .solvers.hb import solve_hb  # noqa: PLC0415
 
                 with np.errstate(all="ignore"):
-                    res = solve_hb(self.asm, prep, freq, amp, settings=self.settings)
+                    if start is None:
+                        res = solve_hb(self.asm, prep, freq, amp, settings=self.settings)
+                    else:
+                        res = solve_hb(self.asm, prep, freq, amp, settings=self.settings, start=start,
+                                       refine=False, fallback=True)
+                self._batch_state = getattr(res, "state", None)
+                if start is not None:
+                    has = start.has
+                    self.n_warm += int(np.count_nonzero(has))
+                    self.n_warm_fallback += int(np.count_nonzero(has & ~res.diagnostics["warm_start"]))
                 K, ok = np.asarray(res.K), np.asarray(res.converged, dtype=bool)
                 diag = getattr(res, "diagnostics", None) or {}
                 if diag.get("reason") is not None:
@@ -780,13 +854,17 @@ class _Problem:
     """Residuals and batched Jacobians in scaled units for one fit."""
 
     def __init__(self, ev: Evaluator, scl: _Scaling, K_meas: np.ndarray, K0: float, diff_step: float,
-                 progress=None):
+                 progress=None, warm_start: bool | None = None):
         self.ev, self.scl, self.Km, self.K0 = ev, scl, K_meas, K0
         self.h = diff_step
         self.progress = progress
         #: per free parameter: indices of the points it affects (None: all)
         self.affected: list = [None] * len(scl.keys)
         self.cache: tuple | None = None
+        #: hb: warm-start the Jacobian's perturbed sets from the base evaluation's state
+        self.warm = (ev.method == "hb") if warm_start is None else bool(warm_start and ev.method == "hb")
+        #: hb: HBStart of the points at ``cache[0]`` (None otherwise)
+        self.cache_state = None
         self.nfev = 0
         self.njev = 0
         self.lo, self.hi = scl.bounds_u()
@@ -805,6 +883,7 @@ class _Problem:
         b = self.ev.evaluate(self.sets([u]))
         r = self.residual_of(b.K[0], b.ok[0])
         self.cache = (u.copy(), r, b.K[0], b.ok[0], b.reason[0], b.min_pressure[0])
+        self.cache_state = b.state[0] if b.state is not None else None
         self.nfev += 1
         if self.progress is not None:
             self.progress({"event": "residual", "nfev": self.nfev, "cost": 0.5 * float(r @ r),
@@ -819,6 +898,8 @@ class _Problem:
         interpolates it); elsewhere its column is zero. Steps stay inside the
         bounds (one-sided at a bound). A forward-difference column with
         failed points is retried with the opposite step in one more batch.
+        hb (``self.warm``): the perturbed sets start from the base point's
+        harmonic-balance state at its ``(H, M)``, without refinement.
         """
         u = np.asarray(u, dtype=float)
         n, m = u.size, self.Km.size
@@ -877,6 +958,8 @@ class _Problem:
             uj[j] += d
             U.append(uj)
             rows.append(self.affected[j])
+        if self.warm and self.cache_state is not None and np.array_equal(self.cache[0], u):
+            return self.ev.evaluate(self.sets(U), rows=rows, start=self.cache_state)
         return self.ev.evaluate(self.sets(U), rows=rows)
 
 
@@ -884,7 +967,8 @@ def fit(model: Model, data, *, vary=None, per_amplitude: bool = False, method: s
         settings=None,
         max_nfev: int | None = None, K0: float | None = None, amplitudes=None,
         diff_step: float | None = None, rcond: float | None = None, final_jacobian: str = "central",
-        xtol: float | None = None, ftol: float | None = None, progress=None) -> FitResult | PerAmplitudeFit:
+        xtol: float | None = None, ftol: float | None = None, progress=None,
+        warm_start: bool = True) -> FitResult | PerAmplitudeFit:
     """Fit the free parameters of ``model`` to measured dynamic stiffness.
 
     Parameters
@@ -923,6 +1007,12 @@ def fit(model: Model, data, *, vary=None, per_amplitude: bool = False, method: s
         solution (one more batched evaluation of 2n sets), or the last LM one.
     progress : callable, optional
         Called with a dict after each residual or Jacobian evaluation.
+    warm_start : bool
+        hb only: evaluate the Jacobians' perturbed sets by Newton from the
+        base evaluation's harmonic-balance state at its harmonics and
+        instants (True, default), or each from the linear start with full
+        refinement (False, as before; slower, and noisier differences where
+        base and perturbed rows settle on different discretisations).
 
     Returns
     -------
@@ -962,10 +1052,11 @@ def fit(model: Model, data, *, vary=None, per_amplitude: bool = False, method: s
         results = {}
         for a in data.amplitudes():
             results[float(a)] = _fit_one(model, data.at_amplitude(a), free, method, settings,
-                                         max_nfev, K0v, diff_step, rcond, final_jacobian, xtol, ftol, progress)
+                                         max_nfev, K0v, diff_step, rcond, final_jacobian, xtol, ftol, progress,
+                                         warm_start)
         return PerAmplitudeFit(results, time.perf_counter() - t0)
     return _fit_one(model, data, free, method, settings, max_nfev, K0v, diff_step, rcond,
-                    final_jacobian, xtol, ftol, progress)
+                    final_jacobian, xtol, ftol, progress, warm_start)
 
 
 def _check_settings(method, settings) -> None:
@@ -993,7 +1084,7 @@ def _select_amplitudes(data, amplitudes):
 
 
 def _fit_one(model, data, free, method, settings, max_nfev, K0, diff_step, rcond, final_jacobian,
-             xtol, ftol, progress) -> FitResult:
+             xtol, ftol, progress, warm_start: bool = True) -> FitResult:
     from scipy.optimize import least_squares  # noqa: PLC0415
 
     t0 = time.perf_counter()
@@ -1019,10 +1110,10 @@ def _fit_one(model, data, free, method, settings, max_nfev, K0, diff_step, rcond
     scl, more = _scaling(model, keys)
     notes += more
     ev = Evaluator(model, amp, freq, method, settings)
-    h_lm, h_final = _DIFF_STEPS[method]
+    h_lm, h_final = _DIFF_STEPS_HB_COLD if method == "hb" and not warm_start else _DIFF_STEPS[method]
     if diff_step is not None:
         h_lm, h_final = diff_step, max(diff_step, h_final)
-    prob = _Problem(ev, scl, Km, K0, h_lm, progress)
+    prob = _Problem(ev, scl, Km, K0, h_lm, progress, warm_start=warm_start)
     for j, k in enumerate(keys):
         if "@" in k:
             prob.affected[j] = np.flatnonzero(_table_weights(model, k, amp) > 0)
@@ -1106,6 +1197,9 @@ def _fit_one(model, data, free, method, settings, max_nfev, K0, diff_step, rcond
         from dataclasses import asdict  # noqa: PLC0415
 
         sett["hb_settings"] = asdict(settings)
+        sett["warm_start_jacobian"] = prob.warm
+        sett["warm_start_rows"] = ev.n_warm
+        sett["warm_start_fallbacks"] = ev.n_warm_fallback
     sett["final_jacobian"] = final_jacobian
     return FitResult(
         model=fitted, start_model=model, method=method, parameters=params, correlation=corr,

@@ -65,6 +65,19 @@ and are solved together; rows that fail fall back to continuation in
 frequency from converged rows of the same amplitude and parameters, with
 sub-steps when needed.
 
+Warm starts
+-----------
+Every converged row hands back its final state (:attr:`HBResult.state`, an
+:class:`HBStart`: the state coefficients ``Z``, the algebraic unknowns ``Y``
+at the instants and the ``(H, M)`` they belong to). ``solve_hb(...,
+start=state)`` starts those rows' damped Newton iteration from it at the
+given ``(H, M)`` instead of from the linear response at ``(H0, M0)``; with
+``refine=False`` they stop there (converged iff Newton converges, ``K`` from
+that discretisation), which is what finite differences of ``K`` across
+nearby parameter sets want: every set on the same discretisation, a few
+Newton iterations each. A warm row whose Newton iteration fails restarts
+cold (``fallback=True``).
+
 ``K = F1 / X1`` is the ratio of the first-harmonic DFT coefficients of
 ``F_T`` (at the ``M`` instants) and of ``x``; for a linear network it equals
 ``K(i w)`` of :meth:`Assembly.stiffness <bushframe.assembler.Assembly.stiffness>`.
@@ -81,7 +94,7 @@ import numpy as np
 from ..assembler import Assembly, Prepared
 from ..errors import SolverInterrupted
 
-__all__ = ["HBSettings", "HBResult", "solve_hb"]
+__all__ = ["HBSettings", "HBResult", "HBStart", "solve_hb"]
 
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(6)
 
@@ -178,6 +191,15 @@ class HBResult:
         each (B, N) over one period (NaN rows where not converged);
         ``excitation_contribution`` maps the elements at the excitation node
         to the sign of their force in ``F_T``.
+    state : HBStart, optional
+        Final state of every converged row (``None`` entries elsewhere): the
+        warm start of :func:`solve_hb` for nearby parameter sets.
+
+    Notes
+    -----
+    With a warm start, ``diagnostics`` also holds ``warm_start`` (bool,
+    rows whose reported solution came from the given state; a row with a
+    state but ``False`` fell back to a cold solve).
     """
 
     K: np.ndarray
@@ -185,6 +207,71 @@ class HBResult:
     diagnostics: dict = field(default_factory=dict)
     settings: dict = field(default_factory=dict)
     traces: dict | None = None
+    state: "HBStart | None" = None
+
+
+@dataclass
+class HBStart:
+    """Per-row solution state of harmonic balance, from which :func:`solve_hb` can restart.
+
+    Rows are aligned with a batch; a row without a state (``None`` in ``Z``
+    and ``Y``, 0 in ``harmonics`` and ``samples``) is solved from the linear
+    start as usual.
+
+    Attributes
+    ----------
+    Z : list of ndarray (n_s, 2H+1) or None
+        Real Fourier coefficients ``[a_0, a_1..a_H, b_1..b_H]`` of every
+        state of the assembly [state units: m, m^3/s, Pa, ...].
+    Y : list of ndarray (M, m) or None
+        Algebraic unknowns at the ``M`` instants ``t_j = j T / M``
+        [unknown units: m/s, Pa, m^3/s, ...].
+    harmonics : int ndarray (B,)
+        ``H`` of each row's state [-] (0 without a state).
+    samples : int ndarray (B,)
+        ``M`` of each row's state [-] (0 without a state).
+
+    Notes
+    -----
+    A state is small (``n_s (2H + 1) + M m`` numbers: IV-1 at ``H = 16``,
+    ``M = 512`` about 50 kB). :attr:`HBResult.state` holds the state of every
+    converged row (``None`` for the others).
+    """
+
+    Z: list
+    Y: list
+    harmonics: np.ndarray = None
+    samples: np.ndarray = None
+
+    def __post_init__(self):
+        self.Z = list(self.Z)
+        self.Y = list(self.Y)
+        if len(self.Z) != len(self.Y):
+            raise ValueError(f"HBStart: {len(self.Z)} Z entries but {len(self.Y)} Y entries")
+        H = np.array([0 if z is None else (np.shape(z)[-1] - 1) // 2 for z in self.Z], dtype=int)
+        M = np.array([0 if y is None else np.shape(y)[0] for y in self.Y], dtype=int)
+        for name, given, derived in (("harmonics", self.harmonics, H), ("samples", self.samples, M)):
+            if given is not None and not np.array_equal(np.asarray(given, dtype=int), derived):
+                raise ValueError(f"HBStart: {name} do not match the shapes of the coefficients")
+        self.harmonics, self.samples = H, M
+
+    def __len__(self) -> int:
+        return len(self.Z)
+
+    @property
+    def has(self) -> np.ndarray:
+        """Bool (B,): rows that carry a state."""
+        return np.array([z is not None and y is not None for z, y in zip(self.Z, self.Y)], dtype=bool)
+
+    def take(self, idx) -> "HBStart":
+        """The states of rows ``idx`` (int array, repeats allowed; the arrays are shared, not copied)."""
+        idx = np.asarray(idx, dtype=int).reshape(-1)
+        return HBStart([self.Z[i] for i in idx], [self.Y[i] for i in idx])
+
+    @classmethod
+    def empty(cls, n: int) -> "HBStart":
+        """``n`` rows without a state."""
+        return cls([None] * n, [None] * n)
 
 
 # ---------------------------------------------------------------------------
@@ -1505,7 +1592,8 @@ def _stiffness(FT: np.ndarray, amp: np.ndarray):
 # ---------------------------------------------------------------------------
 
 def solve_hb(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSettings | None = None,
-             progress=None) -> HBResult:
+             progress=None, start: HBStart | None = None, refine: bool = True,
+             fallback: bool = True) -> HBResult:
     """Periodic steady state and dynamic stiffness of every row by harmonic balance.
 
     Parameters
@@ -1522,12 +1610,27 @@ def solve_hb(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSetti
     settings : HBSettings, optional
     progress : callable, optional
         Called as ``progress(done_rows, total_rows)`` after each refinement round.
+    start : HBStart, optional
+        Warm start, aligned with the rows (``len(start) == B``): a row with a
+        state runs damped Newton from its ``Z``, ``Y`` at its ``(H, M)``
+        (typically :attr:`HBResult.state` of the same points at nearby
+        parameters); rows without one start from the linear response.
+    refine : bool
+        Warm-started rows continue the refinement ladder from their
+        ``(H, M)`` until ``K`` settles to ``k_tol`` (True), or stop as soon as
+        Newton converges there (False: converged iff Newton converges,
+        ``K`` of that discretisation, ``k_change`` NaN). Cold rows always refine.
+    fallback : bool
+        A warm-started row whose Newton iteration fails restarts from the
+        linear response with the full refinement ladder (True), else it is
+        reported as not converged.
 
     Returns
     -------
     HBResult
         ``K`` [N/m] (NaN where not converged), ``converged``, per-row
-        ``diagnostics``, ``settings`` and, on request, ``traces``.
+        ``diagnostics``, ``settings``, the final ``state`` of the converged
+        rows and, on request, ``traces``.
 
     Raises
     ------
@@ -1535,13 +1638,40 @@ def solve_hb(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSetti
         On Ctrl-C (KeyboardInterrupt, also from ``progress``), carrying the
         partial :class:`HBResult` (no traces) and the mask of the rows that
         had finished.
+    ValueError
+        A ``start`` whose length or array shapes do not fit the batch.
     """
     st_ = settings or HBSettings()
     with _blas_threads(st_.blas_threads):
-        return _solve(asm, prep, freq_hz, amp_pp_m, st_, progress)
+        return _solve(asm, prep, freq_hz, amp_pp_m, st_, progress, start, refine, fallback)
 
 
-def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, st_: HBSettings, progress) -> HBResult:
+def _check_start(start: HBStart, B: int, S: _Structure) -> HBStart:
+    """``start`` validated against a batch of B rows (shapes of Z and Y, M >= 2H + 1)."""
+    if not isinstance(start, HBStart):
+        raise ValueError(f"start must be an HBStart, got {type(start).__name__}")
+    if len(start) != B:
+        raise ValueError(f"start has {len(start)} rows, the batch {B}")
+    for b in np.flatnonzero(start.has):
+        H, M = int(start.harmonics[b]), int(start.samples[b])
+        zs, ys = np.shape(start.Z[b]), np.shape(start.Y[b])
+        if H < 1 or zs != (S.n_s, 2 * H + 1) or ys != (M, S.m) or M < 2 * H + 1:
+            raise ValueError(f"start row {b}: Z {zs} and Y {ys} do not fit {S.n_s} states, {S.m} unknowns "
+                             f"(Z (n_s, 2H+1), Y (M, m), M >= 2H+1)")
+    return start
+
+
+def _state_of(final: dict, B: int) -> HBStart:
+    """The :class:`HBStart` of the converged rows in ``final`` (row -> (Z, Y)); None elsewhere."""
+    Z: list = [None] * B
+    Y: list = [None] * B
+    for b, (Zb, Yb) in final.items():
+        Z[b], Y[b] = Zb, Yb
+    return HBStart(Z, Y)
+
+
+def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, st_: HBSettings, progress,
+           start: HBStart | None = None, refine: bool = True, fallback: bool = True) -> HBResult:
     """:func:`solve_hb` with the settings resolved."""
     t_start = time.perf_counter()
     B = prep.B
@@ -1563,8 +1693,10 @@ def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, st_: HBSettings, pr
 
     zrest = asm.rest_state(prep)
     yrest = asm.rest_unknowns(prep) if S.m else np.zeros((B, 0))
+    if start is not None:
+        start = _check_start(start, B, S)
     rows_all = _Rows(S, prep, 2 * np.pi * freq, amp, zrest, yrest)
-    Z0, Y0 = hb.linear_start(rows_all, H0, M0)
+    Z0, Y0 = hb.linear_start(rows_all, H0, M0)   # also the variable scales of every row, warm or not
     rows_all.rscale = None
     Zr = list(Z0)
     Yr = list(Y0)
@@ -1590,28 +1722,53 @@ def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, st_: HBSettings, pr
     kind = np.array([""] * B, dtype=object)
     dk_of = {"H": np.full(B, np.nan), "M": np.full(B, np.nan)}
     finished = np.zeros(B, dtype=bool)
+    # warm-started rows: Newton from the given state at the given (H, M)
+    warm = np.zeros(B, dtype=bool)
+    if start is not None:
+        for b in np.flatnonzero(start.has):
+            warm[b] = True
+            lvH[b], lvM[b] = int(start.harmonics[b]), int(start.samples[b])
+            Zr[b] = np.array(start.Z[b], dtype=float)
+            Yr[b] = np.array(start.Y[b], dtype=float)
+    warm_given = warm.copy()
     try:
         while not np.all(finished):
             pend = np.flatnonzero(~finished)
-            for H, M in sorted(set(zip(lvH[pend].tolist(), lvM[pend].tolist()))):
-                g = pend[(lvH[pend] == H) & (lvM[pend] == M)]
+            for H, M, w in sorted(set(zip(lvH[pend].tolist(), lvM[pend].tolist(), warm[pend].tolist()))):
+                g = pend[(lvH[pend] == H) & (lvM[pend] == M) & (warm[pend] == w)]
                 rows = rows_all.take(g)
                 Z = np.stack([Zr[b] for b in g])
                 Y = np.stack([Yr[b] for b in g])
                 Z, Y, ok, its, res, why, FT, pm = hb.newton(rows, Z, Y, H, st_.max_iterations)
                 iters[g] += its
-                if st_.continuation and np.all(first[g]) and np.any(ok) and not np.all(ok):
+                if st_.continuation and not w and np.all(first[g]) and np.any(ok) and not np.all(ok):
                     Z, Y, ok, its2, res, why, FT, pm = _continuation(hb, rows, Z, Y, ok, res, why, FT, pm, H, freq[g])
                     iters[g] += its2
                 K, rt = _stiffness(np.where(ok[:, None], FT, 0.0), rows.amp)
                 for q, b in enumerate(g):
                     Hused[b], Mused[b], resid[b] = H, M, res[q]
                     if not ok[q]:
+                        if warm[b] and fallback:
+                            # the warm start did not hold: solve this row cold, with the full ladder
+                            warm[b] = False
+                            lvH[b], lvM[b], Zr[b], Yr[b] = H0, M0, Z0[b], Y0[b]
+                            first[b], mres[b], hres[b], kind[b] = True, False, False, ""
+                            K_last[b], kchange[b] = np.nan, np.nan
+                            dk_of["H"][b] = dk_of["M"][b] = np.nan
+                            continue
                         reason[b] = why[q] or "Newton failed"
+                        if warm[b]:
+                            reason[b] = f"warm start: {reason[b]}"
                         finished[b] = True
                         continue
                     Zr[b], Yr[b] = Z[q], Y[q]
                     ratio[b], pmin[b] = rt[q], pm[q]
+                    if warm[b] and not refine:
+                        # no ladder: K of the given discretisation
+                        K_last[b] = K_out[b] = K[q]
+                        conv[b] = finished[b] = True
+                        final[b] = (Z[q].copy(), Y[q].copy())
+                        continue
                     dk = np.abs(K[q] - K_last[b]) / max(abs(K[q]), 1e-300)
                     K_last[b] = K[q]
                     if not first[b]:
@@ -1626,7 +1783,7 @@ def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, st_: HBSettings, pr
                     nxt = _next_level(mres[b], hres[b], H, M)
                     if nxt == "done":
                         K_out[b], conv[b], finished[b] = K[q], True, True
-                        final[b] = (Z[q], Y[q])
+                        final[b] = (Z[q].copy(), Y[q].copy())
                         continue
                     if nxt == "H":
                         H2, M2 = 2 * H, M
@@ -1659,17 +1816,23 @@ def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, st_: HBSettings, pr
         diagnostics = {"harmonics": Hused, "samples": Mused, "residual": resid, "reason": reason,
                        "harmonic_ratio_2_5": ratio, "k_change": kchange, "iterations": iters,
                        "min_pressure_pa": pmin, "K_last": K_last}
+        if start is not None:
+            diagnostics["warm_start"] = warm & warm_given & conv
         sdict = dict(asdict(st_))
         sdict["elapsed_s"] = time.perf_counter() - t_start
-        raise SolverInterrupted(HBResult(K_out, conv, diagnostics, sdict, None), done) from None
+        kept = {b: v for b, v in final.items() if done[b]}
+        partial = HBResult(K_out, conv, diagnostics, sdict, None, _state_of(kept, B))
+        raise SolverInterrupted(partial, done) from None
 
     diagnostics = {"harmonics": Hused, "samples": Mused, "residual": resid, "reason": reason,
                    "harmonic_ratio_2_5": ratio, "k_change": kchange, "iterations": iters,
                    "min_pressure_pa": pmin, "K_last": K_last}
+    if start is not None:
+        diagnostics["warm_start"] = warm & warm_given & conv
     traces = _traces(hb, rows_all, final, freq, st_) if st_.traces else None
     sdict = dict(asdict(st_))
     sdict["elapsed_s"] = time.perf_counter() - t_start
-    return HBResult(K_out, conv, diagnostics, sdict, traces)
+    return HBResult(K_out, conv, diagnostics, sdict, traces, _state_of(final, B))
 
 
 #: default instants per period of the traces
