@@ -119,7 +119,7 @@ def _fit_available() -> bool:
 @pytest.mark.skipif(not _fit_available(), reason="`bushframe fit --help` does not work: the fit command "
                                                  "(bushframe/cli_fit.py) is not installed")
 def test_tutorial_3_fit(tmp_path):
-    res = _run("03_fit.sh", tmp_path)
+    res = _run("03_fit.sh", tmp_path, env={"NONLINEAR": "1"})   # the nonlinear step too (about 10 s)
     assert "RMS error (eq. 13)" in res.stdout
     import json
 
@@ -127,6 +127,10 @@ def test_tutorial_3_fit(tmp_path):
     assert set(fit["rms_error"]) == {"0.1mm", "0.5mm", "1mm", "2mm"}
     assert all(eps < 0.1 for eps in fit["rms_error"].values())       # model II fits within 10 %
     assert (tmp_path / "II-0.1mm" / "stiffness.csv").is_file()
+    nl = json.loads((tmp_path / "IV-1" / "fit.json").read_text())
+    assert nl["success"] and set(nl["rms_error"]) == {"0.1mm", "2mm"}
+    assert set(nl["parameters"]) == {"k_r", "eta_c", "mu_c", "xi_R"}
+    assert all(p["stderr"] is not None and p["stderr"] > 0 for p in nl["parameters"].values())
 
 
 def test_tutorial_pages_include_their_scripts():

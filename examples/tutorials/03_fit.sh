@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Tutorial 3: fit a model to measured dynamic stiffness.
 # Run from the repository root:   bash examples/tutorials/03_fit.sh
-# NONLINEAR=1 also fits the nonlinear model IV-1 (minutes rather than seconds).
+# NONLINEAR=1 also fits the nonlinear model IV-1 (about 10 s more, harmonic balance).
 set -euo pipefail
 OUT=${OUT:-out/tutorial-fit}
 DATA=${DATA:-examples/data/measured_dynamic_stiffness.csv}
