@@ -216,8 +216,11 @@ def _cmd(out, extra):
 
 
 def _sigint_run(out, extra, delay, how):
+    # SIGINT back to its default in the child: a test run started in the background (`pytest &`)
+    # inherits SIGINT ignored, and Python then installs no KeyboardInterrupt handler
     proc = subprocess.Popen(_cmd(out, extra), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     time.sleep(delay)
     if how == "sigint-group":      # Ctrl-C in a terminal: every process of the group gets SIGINT
         os.killpg(proc.pid, signal.SIGINT)
@@ -249,9 +252,11 @@ def test_real_sigint_mid_chunk_keeps_finished_points(tmp_path, extra, how):
     assert done.returncode == 0, done.stderr
     lo, hi = t1 - t0, time.monotonic() - t1
     delay = lo + 0.75 * (hi - lo)
+    tries = []
     for attempt in range(5):
         out = tmp_path / f"o{attempt}"
         rc, stderr = _sigint_run(out, extra, delay, how)
+        tries.append(f"{delay:.2f} s: rc {rc}")
         if rc == 0:
             hi = delay
         else:
@@ -273,7 +278,8 @@ def test_real_sigint_mid_chunk_keeps_finished_points(tmp_path, extra, how):
                 assert not (out / "stiffness.csv").exists()
                 return
         delay = 0.5 * (lo + hi)
-    pytest.skip(f"the interrupt never landed while points were in flight (last window {lo:.2f}-{hi:.2f} s)")
+    pytest.skip(f"the interrupt never landed while points were in flight (last window {lo:.2f}-{hi:.2f} s; "
+                f"{'; '.join(tries)}; SIGINT handler of this process: {signal.getsignal(signal.SIGINT)})")
 
 
 # --- property: wherever the interrupt lands, the kept rows are the rows of the complete run ---------------

@@ -518,7 +518,8 @@ def test_real_sigint_with_worker_processes(tmp_path):
     cmd = [sys.executable, "-m", "bushframe.cli", "run", str(MODEL_DEFS / "IV-1.yaml"), "--points-per-period", "32",
            "--freqs", "1:40:1", "--amplitudes", "0.1,2", "--tolerance", "1e-4", "--chunk-rows", "4", "--jobs", "2",
            "--out", str(out), "--no-plot"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # as in a terminal
     deadline = time.time() + 60
     while time.time() < deadline and not (out / "stiffness.partial.csv").exists() and proc.poll() is None:
         time.sleep(0.05)
