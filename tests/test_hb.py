@@ -369,3 +369,41 @@ def test_sweep_run_with_hb():
     assert r.settings["k_tol"] == HBSettings().k_tol
     asm, prep, freq, amp = _batch(model, amps=np.array([0.5e-3, 2.0e-3]), freqs=np.array([5.0, 12.0, 40.0]))
     np.testing.assert_allclose(r.K, solve_hb(asm, prep, freq, amp).K, rtol=1e-12)
+
+
+def test_batch_is_solved_in_parts_with_the_same_result():
+    """HBSettings.batch_rows splits a batch into parts (memory, speed): same K, states, traces, interrupts."""
+    from bushframe.errors import SolverInterrupted
+    from bushframe.model import load_model
+    from bushframe.solvers.hb import HBSettings, solve_hb
+    from bushframe.sweep import batch_grid
+
+    m = load_model(MODEL_DEFS / "IV-1.yaml")
+    asm = m.assembly()
+    amp, freq = batch_grid([1e-4, 2e-3], np.arange(2.0, 22.0, 2.0))
+    prep = asm.prepare(m.parameters.evaluate(amp), len(amp))
+    whole = solve_hb(asm, prep, freq, amp, HBSettings(k_tol=1e-5, batch_rows=None, traces=True))
+    parts = solve_hb(asm, prep, freq, amp, HBSettings(k_tol=1e-5, batch_rows=7, traces=True))
+    assert whole.converged.all() and parts.converged.all()
+    np.testing.assert_allclose(parts.K, whole.K, rtol=1e-9)
+    for k in ("harmonics", "samples"):
+        assert np.array_equal(parts.diagnostics[k], whole.diagnostics[k])
+    assert parts.diagnostics["reason"].shape == (20,)
+    np.testing.assert_allclose(parts.traces["F_T"], whole.traces["F_T"], rtol=1e-7, atol=1e-9)
+    assert len(parts.state) == 20 and parts.state.has.all()
+    # a warm start through the parts
+    warm = solve_hb(asm, prep, freq, amp, HBSettings(k_tol=1e-5, batch_rows=7), start=parts.state, refine=False)
+    np.testing.assert_allclose(warm.K, parts.K, rtol=1e-10)
+    # Ctrl-C in the third part: the first two parts are kept whole
+    calls = []
+
+    def progress(done, total):
+        calls.append(done)
+        if done >= 15:
+            raise KeyboardInterrupt
+    with pytest.raises(SolverInterrupted) as exc:
+        solve_hb(asm, prep, freq, amp, HBSettings(k_tol=1e-5, batch_rows=7), progress=progress)
+    done, p = exc.value.done, exc.value.partial
+    assert done[:14].all() and not done[-1] and p.K.shape == (20,)
+    np.testing.assert_allclose(p.K[done], whole.K[done], rtol=1e-9)
+    assert np.isnan(p.K[~done]).all() and not p.converged[~done].any()

@@ -142,6 +142,12 @@ class HBSettings:
         multiple of it give their own converged instants; the others solve
         the algebraic equations at the trace instants for their converged
         states.
+    batch_rows : int, optional
+        Rows solved together; a larger batch is solved in consecutive parts
+        of this many rows (None: all at once). Parts of about 50 to 400 rows
+        are fastest: IV-1, 2600 rows (13 parameter sets x 200 points,
+        ``k_tol = 1e-4``) took 17.3 s and 1.27 GB at once, 9.0 s and 0.19 GB
+        in parts of 200, with the same ``K``.
 
     Notes
     -----
@@ -162,6 +168,7 @@ class HBSettings:
     blas_threads: int | None = 1
     traces: bool = False
     trace_points: int | None = None
+    batch_rows: int | None = 256
 
 
 @dataclass
@@ -1642,8 +1649,81 @@ def solve_hb(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSetti
         A ``start`` whose length or array shapes do not fit the batch.
     """
     st_ = settings or HBSettings()
+    B = prep.B
+    part = int(st_.batch_rows) if st_.batch_rows else B
+    if part < 1:
+        raise ValueError(f"HBSettings.batch_rows must be a positive integer or None, got {st_.batch_rows!r}")
     with _blas_threads(st_.blas_threads):
-        return _solve(asm, prep, freq_hz, amp_pp_m, st_, progress, start, refine, fallback)
+        if B <= part:
+            return _solve(asm, prep, freq_hz, amp_pp_m, st_, progress, start, refine, fallback)
+        freq = np.broadcast_to(np.asarray(freq_hz, dtype=float), (B,))
+        amp = np.broadcast_to(np.asarray(amp_pp_m, dtype=float), (B,))
+        if start is not None and len(start) != B:
+            raise ValueError(f"start has {len(start)} rows, the batch {B}")
+        t0 = time.perf_counter()
+        parts: list[HBResult] = []
+        spans = [np.arange(a, min(B, a + part)) for a in range(0, B, part)]
+        for k, idx in enumerate(spans):
+            off = int(idx[0])
+            prog = None if progress is None else (lambda d, t, off=off: progress(off + d, B))
+            try:
+                parts.append(_solve(asm, prep.take(idx), freq[idx], amp[idx], st_, prog,
+                                    None if start is None else start.take(idx), refine, fallback))
+            except SolverInterrupted as stop:  # the finished parts and the finished rows of this one
+                done = np.zeros(B, dtype=bool)
+                done[:off] = True
+                done[idx] = stop.done
+                rest = [_blank_result(len(j), st_) for j in spans[k + 1:]]
+                res = _join_results(parts + [stop.partial] + rest, t0)
+                raise SolverInterrupted(res, done) from None
+        return _join_results(parts, t0)
+
+
+def _blank_result(n: int, st_: HBSettings) -> HBResult:
+    """An HBResult of ``n`` rows not solved (interrupted before their part started)."""
+    nan = np.full(n, np.nan)
+    diag = {"harmonics": np.zeros(n, dtype=int), "samples": np.zeros(n, dtype=int), "residual": nan.copy(),
+            "reason": np.array(["interrupted before this point finished"] * n, dtype=object),
+            "harmonic_ratio_2_5": np.full((n, 4), np.nan), "k_change": nan.copy(),
+            "iterations": np.zeros(n, dtype=int), "min_pressure_pa": nan.copy(),
+            "K_last": np.full(n, np.nan + 0j)}
+    return HBResult(np.full(n, np.nan + 0j), np.zeros(n, dtype=bool), diag, dict(asdict(st_)), None,
+                    HBStart.empty(n))
+
+
+def _join_results(parts: list, t0: float) -> HBResult:
+    """The results of consecutive parts of a batch as one (rows in order)."""
+    K = np.concatenate([r.K for r in parts])
+    conv = np.concatenate([r.converged for r in parts])
+    keys = [k for k in parts[0].diagnostics if all(k in r.diagnostics for r in parts)]
+    diag = {k: np.concatenate([np.asarray(r.diagnostics[k]) for r in parts]) for k in keys}
+    sdict = dict(parts[0].settings)
+    sdict["elapsed_s"] = time.perf_counter() - t0
+    traces = None
+    if any(r.traces is not None for r in parts):
+        traces = {}
+        with_tr = [r for r in parts if r.traces is not None]
+        for name, v in with_tr[0].traces.items():
+            if isinstance(v, np.ndarray) and v.ndim >= 1:
+                chunks = []
+                for r in parts:
+                    if r.traces is not None and name in r.traces:
+                        chunks.append(np.asarray(r.traces[name]))
+                    else:
+                        chunks.append(np.full((len(r.K),) + v.shape[1:], np.nan))
+                traces[name] = np.concatenate(chunks)
+            else:
+                traces[name] = v
+    state = None
+    if any(r.state is not None for r in parts):
+        Z: list = []
+        Y: list = []
+        for r in parts:
+            st = r.state if r.state is not None else HBStart.empty(len(r.K))
+            Z += st.Z
+            Y += st.Y
+        state = HBStart(Z, Y)
+    return HBResult(K, conv, diag, sdict, traces, state)
 
 
 def _check_start(start: HBStart, B: int, S: _Structure) -> HBStart:
