@@ -120,3 +120,24 @@ def test_iv1_warm_start(benchmark, mode):
     assert r.converged.all()
     benchmark.extra_info.update(mode=mode, rows=int(pp.B),
                                 newton_iterations_total=int(r.diagnostics["iterations"].sum()))
+
+
+@pytest.mark.parametrize("batch_rows", [None, 400, 200, 50], ids=["all-at-once", "400", "200", "50"])
+def test_iv1_parts(benchmark, batch, batch_rows):
+    """2600 rows (13 parameter sets x 200 points, three parameters perturbed by 1 % per row), k_tol 1e-4,
+    solved in parts of ``batch_rows`` rows (``HBSettings.batch_rows``)."""
+    benchmark.group = "HB, IV-1, 2600 rows in parts"
+    asm, prep, f, a = batch("IV-1", AMPLITUDES, FREQUENCIES)
+    reps = 13
+    f, a = np.tile(f, reps), np.tile(a, reps)
+    from bushframe.model import load_model  # noqa: PLC0415
+
+    from conftest import MODEL_DEFS  # noqa: PLC0415
+    m = load_model(MODEL_DEFS / "IV-1.yaml")
+    vals = m.parameters.evaluate(a)
+    rng = np.random.default_rng(0)
+    for k in ("eta_c", "mu_c", "k_r"):
+        vals[k] = vals[k] * (1 + 0.01 * rng.standard_normal(a.size))
+    prep = m.assembly().prepare(vals, a.size)
+    r = run_hb(benchmark, m.assembly(), prep, f, a, HBSettings(k_tol=1e-4, batch_rows=batch_rows), rounds=1)
+    assert r.converged.all()
