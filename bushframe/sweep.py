@@ -532,16 +532,9 @@ def rk4_refusal(asm, prep, freq_hz, settings: RK4GLSettings) -> tuple[np.ndarray
     reason : object ndarray (B,)
         Why, with the ``--points-per-period`` that would do ('' elsewhere).
     """
-    f = np.asarray(freq_hz, dtype=float) * np.ones(prep.B)
     reason = np.full(prep.B, "", dtype=object)
-    try:
-        with np.errstate(all="ignore"):
-            lh, am = _rk4_stability(asm, prep, 1.0 / (f * int(settings.points_per_period)))
-    except (BushframeError, KeyboardInterrupt, MemoryError):
-        raise
-    except Exception:  # noqa: BLE001 - the estimate is advisory
-        return np.zeros(prep.B, dtype=bool), reason
-    refuse = np.asarray(am, dtype=float) > RK4_REFUSE_AMPLIFICATION
+    lh, am = _stability(asm, prep, freq_hz, settings)
+    refuse = np.asarray(am, dtype=float) > RK4_REFUSE_AMPLIFICATION   # False where the estimate is NaN
     for r in np.flatnonzero(refuse):
         reason[r] = _refuse_reason(settings, lh[r], am[r])
     return refuse, reason
@@ -592,6 +585,38 @@ def _tf_chunk(asm, prep, freq):
     return np.where(finite, K, np.nan + 0j), finite, diag, {}, None, np.zeros(B, dtype=int)
 
 
+def _call_solver(solve, st, settings):
+    """``(solve(st), None)``, or ``(partial result, finished rows)`` when the solver was interrupted.
+
+    ``st`` is ``settings`` with the internal traces switched on for the
+    friction check; a solver failure with them is retried without them.
+    """
+    try:
+        try:
+            return solve(st), None
+        except (BushframeError, KeyboardInterrupt, MemoryError):
+            raise
+        except Exception:  # noqa: BLE001 - traces are only for the friction check: retry without
+            if st is settings:
+                raise
+            return solve(settings), None
+    except SolverInterrupted as stop:
+        return stop.partial, stop.done
+
+
+def _stability(asm, prep, freq_hz, settings) -> tuple[np.ndarray, np.ndarray]:
+    """``(|lambda h|, |R(lambda h)|)`` of the RK4 step per row (:func:`_rk4_stability`); NaN if the
+    estimate fails (it is advisory)."""
+    f = np.asarray(freq_hz, dtype=float) * np.ones(prep.B)
+    try:
+        with np.errstate(all="ignore"):
+            return _rk4_stability(asm, prep, 1.0 / (f * int(settings.points_per_period)))
+    except (BushframeError, KeyboardInterrupt, MemoryError):
+        raise
+    except Exception:  # noqa: BLE001 - the estimate is advisory
+        return np.full(prep.B, np.nan), np.full(prep.B, np.nan)
+
+
 def _solve_chunk(model: Model, method: str, settings, amp, freq, progress=None):
     """One batched solver call: (K, converged, diagnostics, info, traces, periods)."""
     asm = model.assembly()
@@ -602,32 +627,12 @@ def _solve_chunk(model: Model, method: str, settings, amp, freq, progress=None):
     st = settings
     if friction and not user_traces and hasattr(settings, "traces"):
         st = replace(settings, traces=True)
-    cut = None  # rows finished when the solver was interrupted
     with np.errstate(all="ignore"):
         if method == "tf":
             return _tf_chunk(asm, prep, freq)
         if method == "rk4gl":
-            try:
-                stab, ampl = _rk4_stability(asm, prep, 1.0 / (np.asarray(freq, dtype=float)
-                                                              * int(settings.points_per_period)))
-            except (BushframeError, KeyboardInterrupt, MemoryError):
-                raise
-            except Exception:  # noqa: BLE001 - the estimate is advisory
-                stab = ampl = np.full(B, np.nan)
-            try:
-                res = solve_rk4gl(asm, prep, freq, amp, st, progress=progress)
-            except SolverInterrupted as exc:
-                res, cut = exc.partial, exc.done
-            except (BushframeError, KeyboardInterrupt, MemoryError):
-                raise
-            except Exception:  # noqa: BLE001 - traces are only for the friction check: retry without
-                if st is settings:
-                    raise
-                st = settings
-                try:
-                    res = solve_rk4gl(asm, prep, freq, amp, st, progress=progress)
-                except SolverInterrupted as exc:
-                    res, cut = exc.partial, exc.done
+            stab, ampl = _stability(asm, prep, freq, settings)
+            res, cut = _call_solver(lambda s_: solve_rk4gl(asm, prep, freq, amp, s_, progress=progress), st, settings)
             diag = {"periods": np.asarray(res.periods), "change": np.asarray(res.change), "rk4_lambda_h": stab,
                     "rk4_amplification": ampl,
                     "min_pressure_pa": np.asarray(res.min_pressure),
@@ -645,20 +650,8 @@ def _solve_chunk(model: Model, method: str, settings, amp, freq, progress=None):
             K, conv, traces, periods = np.asarray(res.K), np.asarray(res.converged), res.traces, res.periods
         else:
             from .solvers.hb import solve_hb  # noqa: PLC0415  (loaded on demand)
-            try:
-                res = solve_hb(asm, prep, freq, amp, settings=st, progress=progress)
-            except SolverInterrupted as exc:
-                res, cut = exc.partial, exc.done
-            except (BushframeError, KeyboardInterrupt, MemoryError):
-                raise
-            except Exception:  # noqa: BLE001 - as above
-                if st is settings:
-                    raise
-                st = settings
-                try:
-                    res = solve_hb(asm, prep, freq, amp, settings=st, progress=progress)
-                except SolverInterrupted as exc:
-                    res, cut = exc.partial, exc.done
+            res, cut = _call_solver(lambda s_: solve_hb(asm, prep, freq, amp, settings=s_, progress=progress),
+                                    st, settings)
             K, conv = np.asarray(res.K), np.asarray(res.converged)
             diag = {k: (np.asarray(v) if not isinstance(v, np.ndarray) else v)
                     for k, v in res.diagnostics.items()}
@@ -1097,6 +1090,12 @@ def _run_pool(model, method, settings, amp, freq, plan, progress, absorb, done, 
     payload = pickle.dumps((model, method, settings))
     ex = cf.ProcessPoolExecutor(max_workers=plan.jobs, mp_context=ctx, initializer=_worker_init,
                                 initargs=(payload, q))
+    def take(k: int, part, cut) -> None:
+        """Absorb chunk ``k``; of an interrupted one (``cut``: its finished rows) only those count as done."""
+        absorb(plan.chunks[k], part)
+        if cut is not None:
+            done[plan.chunks[k][~cut]] = False
+
     running: dict[int, int] = {}
     futs: dict = {}
     pending: set = set()  # futures whose result has not been absorbed yet
@@ -1123,11 +1122,10 @@ def _run_pool(model, method, settings, amp, freq, plan, progress, absorb, done, 
                     raise
                 except Exception as exc:  # noqa: BLE001 - e.g. unpicklable result
                     part, cut = _failed_chunk(len(plan.chunks[k]), f"worker error: {type(exc).__name__}: {exc}"), None
-                absorb(plan.chunks[k], part)
+                take(k, part, cut)
                 pending.discard(fut)
                 running.pop(k, None)
                 if cut is not None:  # a worker got SIGINT (Ctrl-C reaches the whole process group)
-                    done[plan.chunks[k][~cut]] = False
                     raise KeyboardInterrupt
                 if after_chunk is not None and not np.all(done):
                     after_chunk()
@@ -1144,14 +1142,11 @@ def _run_pool(model, method, settings, amp, freq, plan, progress, absorb, done, 
                 _interrupt_workers(ex)  # again each round: a worker may have taken up a queued chunk
                 left, inflight = cf.wait(inflight, timeout=0.5, return_when=cf.FIRST_COMPLETED)
                 for fut in left:
-                    k = futs[fut]
                     try:
                         part, cut = fut.result()
                     except Exception:  # noqa: BLE001 - a chunk that cannot be collected is dropped
                         continue
-                    absorb(plan.chunks[k], part)
-                    if cut is not None:
-                        done[plan.chunks[k][~cut]] = False
+                    take(futs[fut], part, cut)
         except KeyboardInterrupt:  # a second Ctrl-C: stop now
             pass
         finally:

@@ -1673,21 +1673,21 @@ def solve_hb(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSetti
                 done = np.zeros(B, dtype=bool)
                 done[:off] = True
                 done[idx] = stop.done
-                rest = [_blank_result(len(j), st_) for j in spans[k + 1:]]
+                rest = [_unsolved_like(stop.partial, len(j)) for j in spans[k + 1:]]
                 res = _join_results(parts + [stop.partial] + rest, t0)
                 raise SolverInterrupted(res, done) from None
         return _join_results(parts, t0)
 
 
-def _blank_result(n: int, st_: HBSettings) -> HBResult:
-    """An HBResult of ``n`` rows not solved (interrupted before their part started)."""
-    nan = np.full(n, np.nan)
-    diag = {"harmonics": np.zeros(n, dtype=int), "samples": np.zeros(n, dtype=int), "residual": nan.copy(),
-            "reason": np.array(["interrupted before this point finished"] * n, dtype=object),
-            "harmonic_ratio_2_5": np.full((n, 4), np.nan), "k_change": nan.copy(),
-            "iterations": np.zeros(n, dtype=int), "min_pressure_pa": nan.copy(),
-            "K_last": np.full(n, np.nan + 0j)}
-    return HBResult(np.full(n, np.nan + 0j), np.zeros(n, dtype=bool), diag, dict(asdict(st_)), None,
+def _unsolved_like(template: HBResult, n: int) -> HBResult:
+    """``n`` rows not solved (interrupted before their part started), with the fields of ``template``."""
+    diag = {}
+    for k, v in template.diagnostics.items():
+        v = np.asarray(v)
+        fill = ("interrupted before this point finished" if k == "reason" else
+                np.nan if v.dtype.kind in "fc" else False if v.dtype.kind == "b" else 0)
+        diag[k] = np.full((n,) + v.shape[1:], fill, dtype=v.dtype)
+    return HBResult(np.full(n, np.nan + 0j), np.zeros(n, dtype=bool), diag, dict(template.settings), None,
                     HBStart.empty(n))
 
 
@@ -1811,6 +1811,17 @@ def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, st_: HBSettings, pr
             Zr[b] = np.array(start.Z[b], dtype=float)
             Yr[b] = np.array(start.Y[b], dtype=float)
     warm_given = warm.copy()
+
+    def result(traces, states: dict) -> HBResult:
+        diagnostics = {"harmonics": Hused, "samples": Mused, "residual": resid, "reason": reason,
+                       "harmonic_ratio_2_5": ratio, "k_change": kchange, "iterations": iters,
+                       "min_pressure_pa": pmin, "K_last": K_last}
+        if start is not None:
+            diagnostics["warm_start"] = warm & warm_given & conv
+        sdict = dict(asdict(st_))
+        sdict["elapsed_s"] = time.perf_counter() - t_start
+        return HBResult(K_out, conv, diagnostics, sdict, traces, _state_of(states, B))
+
     try:
         while not np.all(finished):
             pend = np.flatnonzero(~finished)
@@ -1893,26 +1904,9 @@ def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, st_: HBSettings, pr
         K_out[~done] = np.nan
         conv[~done] = False
         reason[~done] = "interrupted before this point finished"
-        diagnostics = {"harmonics": Hused, "samples": Mused, "residual": resid, "reason": reason,
-                       "harmonic_ratio_2_5": ratio, "k_change": kchange, "iterations": iters,
-                       "min_pressure_pa": pmin, "K_last": K_last}
-        if start is not None:
-            diagnostics["warm_start"] = warm & warm_given & conv
-        sdict = dict(asdict(st_))
-        sdict["elapsed_s"] = time.perf_counter() - t_start
         kept = {b: v for b, v in final.items() if done[b]}
-        partial = HBResult(K_out, conv, diagnostics, sdict, None, _state_of(kept, B))
-        raise SolverInterrupted(partial, done) from None
-
-    diagnostics = {"harmonics": Hused, "samples": Mused, "residual": resid, "reason": reason,
-                   "harmonic_ratio_2_5": ratio, "k_change": kchange, "iterations": iters,
-                   "min_pressure_pa": pmin, "K_last": K_last}
-    if start is not None:
-        diagnostics["warm_start"] = warm & warm_given & conv
-    traces = _traces(hb, rows_all, final, freq, st_) if st_.traces else None
-    sdict = dict(asdict(st_))
-    sdict["elapsed_s"] = time.perf_counter() - t_start
-    return HBResult(K_out, conv, diagnostics, sdict, traces, _state_of(final, B))
+        raise SolverInterrupted(result(None, kept), done) from None
+    return result(_traces(hb, rows_all, final, freq, st_) if st_.traces else None, final)
 
 
 #: default instants per period of the traces

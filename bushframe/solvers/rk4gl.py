@@ -294,6 +294,13 @@ def solve_rk4gl(asm: Assembly, prep: Prepared, freq_hz: np.ndarray, amp_pp_m: np
     rec_forces = "all" if st.traces else True
 
     finished = np.zeros(B, dtype=bool)  # rows whose outcome is complete (for an interrupt)
+
+    def result() -> TimeResult:
+        if st.traces and traces is not None:
+            traces["excitation_contribution"] = {els[i].name: float(s) for i, s in _excitation_signs(asm).items()}
+        return TimeResult(out_K, out_conv, out_periods, out_change, out_pmin, reason, out_harm, traces, steps,
+                          out_trunc, row_steps, hist.kind)
+
     try:
         for period in range(st.max_periods):
             Ba = len(idx)
@@ -443,12 +450,8 @@ def solve_rk4gl(asm: Assembly, prep: Prepared, freq_hz: np.ndarray, amp_pp_m: np
         out_conv[~finished] = False
         for r in np.flatnonzero(~finished):
             reason[r] = "interrupted before this point finished"
-        raise SolverInterrupted(TimeResult(out_K, out_conv, out_periods, out_change, out_pmin, reason, out_harm,
-                                           traces, steps, out_trunc, row_steps, hist.kind), finished) from None
-    if st.traces and traces is not None:
-        traces["excitation_contribution"] = {els[i].name: float(s) for i, s in _excitation_signs(asm).items()}
-    return TimeResult(out_K, out_conv, out_periods, out_change, out_pmin, reason, out_harm, traces, steps,
-                      out_trunc, row_steps, hist.kind)
+        raise SolverInterrupted(result(), finished) from None
+    return result()
 
 
 def _excitation_signs(asm: Assembly) -> dict[int, float]:
