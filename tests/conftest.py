@@ -11,6 +11,17 @@ MODEL_NAMES = ["I", "II", "III", "IV-0", "IV-1", "IV-2"]
 DATA_CSV = ROOT / "examples" / "data" / "measured_dynamic_stiffness.csv"
 
 
+def interrupt_after(k: int):
+    """A ``progress(done, total)`` callback raising KeyboardInterrupt (as Ctrl-C would) once ``k`` rows are done.
+
+    The solvers call it inside their loops, so the interrupt lands where a real one would.
+    """
+    def progress(done, total):
+        if done >= k:
+            raise KeyboardInterrupt
+    return progress
+
+
 @pytest.fixture
 def model_path():
     def _p(name: str) -> Path:

@@ -130,19 +130,25 @@ def test_recover_model_II_identifiable_within_3_sigma():
     assert res.n_model_evals >= res.nfev + res.iterations * len(keys)
 
 
-def test_jacobian_is_one_batched_call(monkeypatch):
+def _batch_sizes(monkeypatch) -> list:
+    """Record the rows of every batched solver call of the fitter (``Evaluator._solve``)."""
     from bushframe import fit as fitmod
 
-    model = load_model(MODELS / "II.yaml")
-    data = synthetic(model, [1e-3], FREQS[::2])
     calls = []
     orig = fitmod.Evaluator._solve
 
-    def spy(self, prep, amp, freq):
+    def spy(self, prep, amp, freq, **kw):
         calls.append(prep.B)
-        return orig(self, prep, amp, freq)
+        return orig(self, prep, amp, freq, **kw)
 
     monkeypatch.setattr(fitmod.Evaluator, "_solve", spy)
+    return calls
+
+
+def test_jacobian_is_one_batched_call(monkeypatch):
+    model = load_model(MODELS / "II.yaml")
+    data = synthetic(model, [1e-3], FREQS[::2])
+    calls = _batch_sizes(monkeypatch)
     keys = ["k_r", "eta_r", "alpha_c"]
     res = fit(away(model, keys, 0.1), data, vary=keys)
     # the Jacobians: batches of n sets x 25 points; the final central one 2n sets
@@ -435,20 +441,11 @@ def test_recover_IV1_rk4gl():
 
 def test_table_entries_perturbed_only_at_their_amplitudes(monkeypatch):
     """IV-2 joint fit: a perturbation of A_x@a is evaluated only at the points of amplitude a."""
-    from bushframe import fit as fitmod
-
     m = load_model(MODELS / "IV-2.yaml")
     amps = [1e-4, 5e-4, 1e-3, 2e-3]
     true = m.with_values({"A_x@0.5mm": 3.2e-3, "A_x@2mm": 3.4e-3})
     data = synthetic(true, amps, FREQS[::5], method="tf")
-    calls = []
-    orig = fitmod.Evaluator._solve
-
-    def spy(self, prep, amp, freq):
-        calls.append(prep.B)
-        return orig(self, prep, amp, freq)
-
-    monkeypatch.setattr(fitmod.Evaluator, "_solve", spy)
+    calls = _batch_sizes(monkeypatch)
     res = fit(m, data, vary=["A_x", "k_r"], method="tf")
     n = len(data)
     # forward Jacobian: k_r at all 40 points + 4 entries x 10 points (not 5 x 40)

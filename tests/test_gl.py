@@ -270,16 +270,13 @@ def test_keep_down_to_one_shared_order():
     assert np.max(np.abs(t_dir[rows, :1500] - ref) / (scale[:, :1500] + np.abs(u[rows]))) < 1e-11
 
 
-def test_repeated_keep_at_block_boundaries():
-    rng = np.random.default_rng(5)
-    B, N = 9, 3000
-    alpha = rng.uniform(0.1, 0.9, B)
-    u = rng.standard_normal((B, N))
-    engines = [DirectHistory(alpha, N, batch=B), FastHistory(alpha, N, batch=B, near=16),
-               FastHistory(alpha, N, 1500, batch=B, near=32)]
+def push_with_drops(engines, u, drops):
+    """Push every sample into each engine; ``drops[k]``: rows leaving before sample k."""
+    B, N = u.shape
     rows = np.arange(B)
     outs = [np.full((B, N + 1), np.nan) for _ in engines]
-    drops = {1024: [0], 2048: [3, 4], 2500: [8]}
+    for e, out in zip(engines, outs):
+        out[:, 0] = e.t_current                 # T(0) = 0
     for k in range(N):
         if k in drops:
             mask = ~np.isin(rows, drops[k])
@@ -288,6 +285,17 @@ def test_repeated_keep_at_block_boundaries():
                 e.keep(mask)
         for e, out in zip(engines, outs):
             out[rows, k + 1] = e.push(u[rows, k])
+    return outs, rows
+
+
+def test_repeated_keep_at_block_boundaries():
+    rng = np.random.default_rng(5)
+    B, N = 9, 3000
+    alpha = rng.uniform(0.1, 0.9, B)
+    u = rng.standard_normal((B, N))
+    engines = [DirectHistory(alpha, N, batch=B), FastHistory(alpha, N, batch=B, near=16),
+               FastHistory(alpha, N, 1500, batch=B, near=32)]
+    outs, rows = push_with_drops(engines, u, {1024: [0], 2048: [3, 4], 2500: [8]})
     assert list(rows) == [1, 2, 5, 6, 7]
     ref_full = (gl_derivative(u, alpha, 1.0) - u)[rows, 1:]
     ref_trunc = (gl_derivative(u, alpha, 1.0, 1500) - u)[rows, 1:]

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_gl import abs_sums  # the error scale of the GL sums, shared with the engine tests
+from test_gl import abs_sums, push_with_drops  # shared with the engine tests
 
 from bushframe.gl import (
     DirectHistory,
@@ -41,24 +41,6 @@ def held_bytes(engine) -> int:
                 if isinstance(a, np.ndarray):
                     add(a)
     return total
-
-
-def push_with_drops(engines, u, drops):
-    """Push every sample into each engine; ``drops[k]``: rows leaving before sample k."""
-    B, N = u.shape
-    rows = np.arange(B)
-    outs = [np.full((B, N + 1), np.nan) for _ in engines]
-    for e, out in zip(engines, outs):
-        out[:, 0] = e.t_current                 # T(0) = 0
-    for k in range(N):
-        if k in drops:
-            mask = ~np.isin(rows, drops[k])
-            rows = rows[mask]
-            for e in engines:
-                e.keep(mask)
-        for e, out in zip(engines, outs):
-            out[rows, k + 1] = e.push(u[rows, k])
-    return outs, rows
 
 
 def test_weights_are_prefix_consistent():

@@ -20,7 +20,7 @@ from bushframe.yamlio import load_yaml
 #: HB resolution for the accuracy comparisons (the solver default k_tol = 1e-3 is tuned for speed)
 ACCURATE = HBSettings(k_tol=1e-5)
 
-from conftest import MODEL_DEFS
+from conftest import MODEL_DEFS, interrupt_after
 
 AMPS_M = np.array([0.1, 0.5, 1.0, 2.0]) * 1e-3      # default sweep, peak-to-peak [m]
 FREQS_HZ = np.arange(1.0, 51.0)                    # [Hz]
@@ -374,9 +374,6 @@ def test_sweep_run_with_hb():
 def test_batch_is_solved_in_parts_with_the_same_result():
     """HBSettings.batch_rows splits a batch into parts (memory, speed): same K, states, traces, interrupts."""
     from bushframe.errors import SolverInterrupted
-    from bushframe.model import load_model
-    from bushframe.solvers.hb import HBSettings, solve_hb
-    from bushframe.sweep import batch_grid
 
     m = load_model(MODEL_DEFS / "IV-1.yaml")
     asm = m.assembly()
@@ -395,14 +392,8 @@ def test_batch_is_solved_in_parts_with_the_same_result():
     warm = solve_hb(asm, prep, freq, amp, HBSettings(k_tol=1e-5, batch_rows=7), start=parts.state, refine=False)
     np.testing.assert_allclose(warm.K, parts.K, rtol=1e-10)
     # Ctrl-C in the third part: the first two parts are kept whole
-    calls = []
-
-    def progress(done, total):
-        calls.append(done)
-        if done >= 15:
-            raise KeyboardInterrupt
     with pytest.raises(SolverInterrupted) as exc:
-        solve_hb(asm, prep, freq, amp, HBSettings(k_tol=1e-5, batch_rows=7), progress=progress)
+        solve_hb(asm, prep, freq, amp, HBSettings(k_tol=1e-5, batch_rows=7), progress=interrupt_after(15))
     done, p = exc.value.done, exc.value.partial
     assert done[:14].all() and not done[-1] and p.K.shape == (20,)
     np.testing.assert_allclose(p.K[done], whole.K[done], rtol=1e-9)

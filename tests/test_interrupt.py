@@ -30,7 +30,7 @@ from bushframe.solvers.hb import HBSettings, solve_hb
 from bushframe.solvers.rk4gl import RK4GLSettings, solve_rk4gl
 from bushframe.sweep import ChunkInterrupted, SweepInterrupted, run
 
-from conftest import MODEL_DEFS
+from conftest import MODEL_DEFS, interrupt_after
 
 RUNNER = CliRunner()
 AMPS = [0.1e-3, 2e-3]
@@ -41,17 +41,6 @@ RK = RK4GLSettings(points_per_period=64, tolerance=1e-5)
 def _csv_rows(path):
     with open(path, newline="") as fh:
         return list(csv.DictReader(fh))
-
-
-def _stop_after(k):
-    """A progress callback raising KeyboardInterrupt (as Ctrl-C would) once ``k`` rows are done."""
-    calls = []
-
-    def progress(done, total):
-        calls.append(done)
-        if done >= k:
-            raise KeyboardInterrupt
-    return progress, calls
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +59,7 @@ def test_solver_hands_back_finished_rows(iv1):
     amp, freq = sweep_mod.batch_grid(AMPS, FREQS)
     prep = asm.prepare(iv1.parameters.evaluate(amp), len(amp))
     full = solve_rk4gl(asm, prep, freq, amp, RK)
-    progress, calls = _stop_after(10)
+    progress = interrupt_after(10)
     with pytest.raises(SolverInterrupted) as exc:
         solve_rk4gl(asm, prep, freq, amp, RK, progress=progress)
     done, part = exc.value.done, exc.value.partial
@@ -85,7 +74,7 @@ def test_solver_hands_back_finished_rows(iv1):
 def test_one_chunk_sweep_keeps_finished_points(iv1, full_rk):
     """The gap left open before: one chunk, one job, Ctrl-C mid-solve keeps the finished rows."""
     n = len(full_rk.K)
-    progress, _ = _stop_after(12)
+    progress = interrupt_after(12)
     with pytest.raises(SweepInterrupted) as exc:
         run(iv1, AMPS, FREQS, "rk4gl", RK, progress=progress)
     p = exc.value.partial
@@ -104,7 +93,7 @@ def test_one_chunk_sweep_keeps_finished_points(iv1, full_rk):
 def test_one_chunk_hb_sweep_keeps_finished_points(iv1):
     st = HBSettings(k_tol=1e-5)
     full = run(iv1, AMPS, FREQS, "hb", st)
-    progress, calls = _stop_after(1)
+    progress = interrupt_after(1)
     with pytest.raises(SweepInterrupted) as exc:
         run(iv1, AMPS, FREQS, "hb", st, progress=progress)
     p = exc.value.partial
@@ -118,7 +107,7 @@ def test_solve_hb_raises_solver_interrupted(iv1):
     asm = iv1.assembly()
     amp, freq = sweep_mod.batch_grid(AMPS, FREQS)
     prep = asm.prepare(iv1.parameters.evaluate(amp), len(amp))
-    progress, _ = _stop_after(1)
+    progress = interrupt_after(1)
     with pytest.raises(SolverInterrupted) as exc:
         solve_hb(asm, prep, freq, amp, HBSettings(k_tol=1e-5), progress=progress)
     done, part = exc.value.done, exc.value.partial
@@ -165,10 +154,7 @@ def test_cli_interrupt_inside_the_only_chunk_writes_partial(tmp_path, monkeypatc
     real = sweep_mod.solve_rk4gl
 
     def interrupted(asm, prep, freq, amp, settings=None, progress=None):
-        def prog(done, total):
-            if done >= 15:
-                raise KeyboardInterrupt
-        return real(asm, prep, freq, amp, settings, progress=prog)
+        return real(asm, prep, freq, amp, settings, progress=interrupt_after(15))
 
     monkeypatch.setattr(sweep_mod, "solve_rk4gl", interrupted)
     res = RUNNER.invoke(app, args)
@@ -307,7 +293,7 @@ def test_interrupt_anywhere_keeps_exactly_the_finished_rows(ii_full, k, chunk, m
     m, full = ii_full
     if method == "hb":
         full = run(m, _II_AMPS, _II_FREQS, "hb", HBSettings(k_tol=1e-5))
-    progress, _ = _stop_after(k)
+    progress = interrupt_after(k)
     stt = _II_ST if method == "rk4gl" else HBSettings(k_tol=1e-5)
     try:
         res = run(m, _II_AMPS, _II_FREQS, method, stt, progress=progress, chunk_rows=chunk)

@@ -282,8 +282,7 @@ def test_mutated_model_files_never_crash(tmp_path_factory, name, ops):
     for op in ops:
         text = mutate(text, op)
     p = tmp_path_factory.mktemp("mut") / f"{name}.yaml"
-    p.write_text(text, encoding="utf-8", errors="surrogatepass") if False else p.write_bytes(
-        text.encode("utf-8", "surrogatepass"))
+    p.write_bytes(text.encode("utf-8", "surrogatepass"))
     try:
         with np.errstate(all="ignore"):
             m = load_model(p)

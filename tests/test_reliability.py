@@ -28,7 +28,7 @@ from bushframe.output import CSV_COLUMNS, atomic_write, write_results
 from bushframe.solvers.rk4gl import RK4GLSettings, TimeResult
 from bushframe.sweep import SweepInterrupted, SweepMemoryError, plan_chunks, run
 
-from conftest import DATA_CSV, MODEL_DEFS
+from conftest import DATA_CSV, MODEL_DEFS, interrupt_after
 
 IV1 = (MODEL_DEFS / "IV-1.yaml").read_text()
 II = (MODEL_DEFS / "II.yaml").read_text()
@@ -466,16 +466,9 @@ def test_interrupt_from_progress_callback_api(monkeypatch):
     values against an uninterrupted run).
     """
     m = load_model(MODEL_DEFS / "II.yaml")
-    seen = []
-
-    def progress(done, total):
-        seen.append(done)
-        if done >= 6:
-            raise KeyboardInterrupt
-
     with pytest.raises(SweepInterrupted) as exc:
-        run(m, [1e-3], np.arange(2.0, 14.0), "rk4gl", RK4GLSettings(points_per_period=32), progress=progress,
-            chunk_rows=3)
+        run(m, [1e-3], np.arange(2.0, 14.0), "rk4gl", RK4GLSettings(points_per_period=32),
+            progress=interrupt_after(6), chunk_rows=3)
     p = exc.value.partial
     assert not p.complete and 6 <= len(p.done_rows) < 12
     assert np.all(p.converged[p.done_rows]) and not np.any(p.converged[~p.done])
