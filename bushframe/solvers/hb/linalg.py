@@ -1,0 +1,194 @@
+"""Batched linear algebra of HB: block-triangular and small dense solves, GMRES, BLAS threads."""
+from __future__ import annotations
+
+import contextlib
+import ctypes
+
+import numpy as np
+
+
+# ---------------------------------------------------------------------------
+# BLAS threads
+# ---------------------------------------------------------------------------
+
+_BLAS_SETTER: list = []
+
+
+def _blas_thread_setter():
+    """``openblas_set_num_threads_local`` of the OpenBLAS numpy uses, or None (cached)."""
+    if not _BLAS_SETTER:
+        fun = None
+        try:
+            with open("/proc/self/maps") as fh:
+                paths = sorted({ln.split()[-1] for ln in fh if "openblas" in ln.lower() and "/" in ln})
+            for path in paths:
+                lib = ctypes.CDLL(path)
+                fun = getattr(lib, "openblas_set_num_threads_local", None)
+                if fun is not None:
+                    fun.restype, fun.argtypes = ctypes.c_int, [ctypes.c_int]
+                    break
+        except (OSError, AttributeError, IndexError):
+            fun = None
+        _BLAS_SETTER.append(fun)
+    return _BLAS_SETTER[0]
+
+
+@contextlib.contextmanager
+def _blas_threads(n: int | None):
+    """Set the calling thread's BLAS threads to n for the block (no-op if unsupported)."""
+    fun = _blas_thread_setter() if n else None
+    old = None
+    if fun is not None:
+        try:
+            old = fun(int(n))
+        except (OSError, ValueError):
+            old = None
+    try:
+        yield
+    finally:
+        if old is not None:
+            fun(old)
+
+# ---------------------------------------------------------------------------
+# batched direct solves
+# ---------------------------------------------------------------------------
+
+class _TriSolve:
+    """Batched solve of the algebraic Jacobian by its block-triangular order.
+
+    Uses :meth:`Assembly.block_plan`: equations are matched to unknowns and
+    grouped into levels whose blocks only read unknowns of earlier levels, so
+    ``J x = b`` is a forward substitution (divisions for 1 x 1 blocks, small
+    dense solves otherwise). Instants with a negligible pivot fall back to a
+    dense LU.
+    """
+
+    def __init__(self, plan, m: int, pattern: np.ndarray | None = None):
+        self.m = m
+        self.steps = []
+        done: list = []
+        for lv in plan.levels:
+            for br, bc in lv.blocks:
+                br = np.asarray(br, dtype=np.intp)
+                bc = np.asarray(bc, dtype=np.intp)
+                prev = [c for c in done if pattern is None or np.any(pattern[br, c])]
+                prev = np.asarray(prev, dtype=np.intp)
+                # flat indices into J.reshape(N, m*m) of the coupling to earlier unknowns
+                cpl = (br[:, None] * m + prev[None, :]) if len(prev) else None
+                self.steps.append((br, bc, prev, cpl))
+            done += [int(c) for c in lv.cols]
+
+    def solve(self, J: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``J^-1 b`` for J (N, m, m), b (N, m, q)."""
+        Jt = np.ascontiguousarray(J.transpose(1, 2, 0))          # (m, m, N): instants last
+        bt = np.ascontiguousarray(b.transpose(1, 2, 0))          # (m, q, N)
+        return self.solve_t(Jt, bt).transpose(2, 0, 1)
+
+    def solve_t(self, Jt: np.ndarray, bt: np.ndarray) -> np.ndarray:
+        """``J^-1 b`` in instants-last layout: Jt (m, m, N), bt (m, q, N) -> (m, q, N)."""
+        m, q, N = bt.shape
+        Xt = np.empty_like(bt)
+        bad = np.zeros(N, dtype=bool)
+        rowmax = np.max(np.abs(Jt), axis=1)                      # (m, N)
+        for br, bc, prev, _ in self.steps:
+            if len(bc) == 1:
+                r, c = br[0], bc[0]
+                rhs = bt[r].copy()
+                for c2 in prev:
+                    rhs -= Jt[r, c2] * Xt[c2]
+                piv = Jt[r, c]
+                bad |= np.abs(piv) <= 1e-13 * rowmax[r]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    Xt[c] = rhs / piv
+            else:
+                rhs = bt[br].copy()                               # (nb, q, N)
+                for c2 in prev:
+                    rhs -= Jt[br, c2][:, None, :] * Xt[c2][None]
+                A = Jt[br[:, None], bc[None, :]].transpose(2, 0, 1)   # (N, nb, nb)
+                Xt[bc] = _solve_small(A, rhs.transpose(2, 0, 1)).transpose(1, 2, 0)
+        if np.any(bad):
+            idx = np.flatnonzero(bad)
+            Xt[:, :, idx] = _solve_small(Jt[:, :, idx].transpose(2, 0, 1),
+                                         bt[:, :, idx].transpose(2, 0, 1)).transpose(1, 2, 0)
+        return Xt
+
+
+def _solve_small(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Batched ``A^-1 b``; rows with a singular A get a least-squares answer (NaN if hopeless)."""
+    try:
+        return np.linalg.solve(A, b)
+    except np.linalg.LinAlgError:
+        out = np.empty(np.broadcast_shapes(A.shape[:-2], b.shape[:-2]) + b.shape[-2:])
+        for i in range(A.shape[0]):
+            try:
+                out[i] = np.linalg.solve(A[i], b[i])
+            except np.linalg.LinAlgError:
+                out[i] = np.linalg.lstsq(A[i], b[i], rcond=None)[0]
+        return out
+
+# ---------------------------------------------------------------------------
+# matrix-free iterative solve
+# ---------------------------------------------------------------------------
+
+def _gmres(A, Minv, b: np.ndarray, tol: float, restart: int, max_restarts: int):
+    """Right-preconditioned restarted GMRES for a batch of systems ``A x = b`` (b: (R, N)).
+
+    ``A`` and ``Minv`` act on (R, N) arrays row by row. Returns ``x`` and a
+    per-row flag of ``|b - A x| <= tol |b|``.
+    """
+    R, N = b.shape
+    x = np.zeros_like(b)
+    bn = np.linalg.norm(b, axis=1)
+    bn = np.where(bn > 0, bn, 1.0)
+    conv = np.zeros(R, dtype=bool)
+    for _ in range(max_restarts):
+        r = b - A(x)
+        beta = np.linalg.norm(r, axis=1)
+        conv = beta <= tol * bn
+        if np.all(conv):
+            break
+        V = np.zeros((restart + 1, R, N))
+        W = np.zeros((restart, R, N))
+        Hh = np.zeros((R, restart + 1, restart))
+        cs = np.zeros((R, restart))
+        sn = np.zeros((R, restart))
+        g = np.zeros((R, restart + 1))
+        g[:, 0] = beta
+        V[0] = r / np.where(beta > 0, beta, 1.0)[:, None]
+        n = 0
+        for j in range(restart):
+            W[j] = Minv(V[j])
+            w = A(W[j])
+            for i in range(j + 1):
+                hij = np.einsum("rn,rn->r", w, V[i])
+                Hh[:, i, j] = hij
+                w -= hij[:, None] * V[i]
+            hn = np.linalg.norm(w, axis=1)
+            Hh[:, j + 1, j] = hn
+            V[j + 1] = w / np.where(hn > 0, hn, 1.0)[:, None]
+            for i in range(j):
+                t = cs[:, i] * Hh[:, i, j] + sn[:, i] * Hh[:, i + 1, j]
+                Hh[:, i + 1, j] = -sn[:, i] * Hh[:, i, j] + cs[:, i] * Hh[:, i + 1, j]
+                Hh[:, i, j] = t
+            den = np.hypot(Hh[:, j, j], Hh[:, j + 1, j])
+            ok = den > 0
+            cs[:, j] = np.where(ok, Hh[:, j, j] / np.where(ok, den, 1.0), 1.0)
+            sn[:, j] = np.where(ok, Hh[:, j + 1, j] / np.where(ok, den, 1.0), 0.0)
+            Hh[:, j, j] = np.where(ok, den, Hh[:, j, j])
+            Hh[:, j + 1, j] = 0.0
+            g[:, j + 1] = -sn[:, j] * g[:, j]
+            g[:, j] = cs[:, j] * g[:, j]
+            n = j + 1
+            if np.all((np.abs(g[:, j + 1]) <= tol * bn) | conv):
+                break
+        # y from the triangular system, then x += W y
+        y = np.zeros((R, n))
+        for i in range(n - 1, -1, -1):
+            acc = g[:, i] - np.einsum("rk,rk->r", Hh[:, i, i + 1:n], y[:, i + 1:n])
+            d = Hh[:, i, i]
+            y[:, i] = np.where(d != 0, acc / np.where(d != 0, d, 1.0), 0.0)
+        y = np.where(conv[:, None], 0.0, y)
+        x += np.einsum("krn,rk->rn", W[:n], y)
+    r = b - A(x)
+    conv = np.linalg.norm(r, axis=1) <= tol * bn
+    return x, conv

@@ -1,0 +1,419 @@
+"""Residuals of HB and their partials at the collocation instants (the :class:`_Residual` mixin of :class:`_HB`).
+
+Evaluates the algebraic and the projected state equations of a batch of rows
+at the ``M`` instants, the invariants of closed hydraulic regions, the scaled
+merit and, for Newton, the partials with the algebraic unknowns eliminated
+instant by instant.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ...assembler import Prepared
+from .fourier import _analyse, _ddt, _frac_apply, _frac_coeffs, _synth
+from .linalg import _solve_small
+from .structure import _Rows
+
+_GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(6)
+
+
+def _fd(fun, x: np.ndarray) -> np.ndarray:
+    h = 1e-6 * np.maximum(np.abs(x), 1e-9) + 1e-12
+    return (fun(x + h) - fun(x - h)) / (2 * h)
+
+
+def _fd_vec(fun, x):
+    h = 1e-6 * np.maximum(np.abs(x), 1e-9) + 1e-12
+    return (fun(x + h) - fun(x - h)) / (2 * h)[:, None]
+
+
+class _Residual:
+    """Evaluation of the HB equations; needs ``asm``, ``structure``, ``settings`` and ``tri`` of :class:`_HB`."""
+
+    # ---------------------------------------------------------------- instants
+    def excitation(self, rows: _Rows, M: int):
+        """``x`` [m] and ``xdot`` [m/s] at the M instants, (R, M) each."""
+        th = 2 * np.pi * np.arange(M) / M
+        half = 0.5 * rows.amp[:, None]
+        return half * np.sin(th), half * rows.omega[:, None] * np.cos(th)
+
+    def frac_inputs(self, rows: _Rows, Z: np.ndarray, H: int, M: int, sel=None, with_x: bool = True):
+        """Samples (R, n, M) of ``D^alpha u`` of fractional elements ``sel`` (default all)."""
+        structure = self.structure
+        sel = np.arange(structure.nf) if sel is None else np.asarray(sel, dtype=int)
+        U = np.einsum("fl,rln->rfn", structure.Cf[sel], Z)
+        if with_x:
+            U[:, :, H + 1] += structure.cxf[sel][None, :] * (0.5 * rows.amp[:, None])
+        mc, ms = _frac_coeffs(rows.omega, rows.alpha[:, sel], H)
+        return _synth(_frac_apply(U, mc, ms), M)
+
+    def compliance_volume(self, P: Prepared, k: int, s: np.ndarray, s0: np.ndarray):
+        """``W = int_{s0}^{s} C`` [m^3] and ``C(s)`` [m^5/N] of compliance k (Gauss-Legendre)."""
+        i = self.asm.com[k]
+        el, ep = self.structure.els[i].element, P.eparams[i]
+        half = 0.5 * (s - s0)
+        mid = 0.5 * (s + s0)
+        W = np.zeros_like(s)
+        for xq, wq in zip(_GAUSS_X, _GAUSS_W):
+            W += wq * el.compliance(ep, mid + half * xq)
+        return W * half, el.compliance(ep, s)
+
+    # ---------------------------------------------------------------- evaluation
+    def frac_samples(self, rows: _Rows, Z: np.ndarray, H: int, M: int) -> dict:
+        """``D^alpha u`` (R*M,) at the M instants of every fractional element, by element index."""
+        structure = self.structure
+        d = {}
+        if structure.nf:
+            dsm = self.frac_inputs(rows, Z, H, M)
+            d = {i: dsm[:, f, :].reshape(-1) for f, i in enumerate(structure.frac)}
+        return d
+
+    def evaluate(self, rows: _Rows, Z: np.ndarray, Y: np.ndarray, H: int, jac: bool, full: bool = False) -> dict:
+        """Residuals, merit and (with ``jac``) the Newton system at the M instants.
+
+        Returns a dict: ``Rs`` (R, n_s, N1) state residual with the invariants
+        in place, ``r`` (R, M, m) algebraic residual, ``FT`` (R, M) [N],
+        ``Pmin`` (R,) lowest node pressure [Pa], ``phi`` (R,) merit and, with
+        ``jac``, ``Reff`` (state residual after the elimination of y), ``J``
+        (R, n_s N1, n_s N1) and ``G`` (R*M, m, 1 + n_s + nfe) =
+        ``r_y^-1 [r, r_z, r_d]``.
+        """
+        asm, structure = self.asm, self.structure
+        R, M = rows.R, Y.shape[1]
+        fast = self.tri is not None and not structure.zint
+        P = rows.flat(M, k0=not fast)
+        n_s, m = structure.n_s, structure.m
+        RM = R * M
+        zt = _synth(Z, M)                                     # (R, n_s, M)
+        z = zt.transpose(0, 2, 1).reshape(RM, n_s)
+        xs, vs = self.excitation(rows, M)
+        x, xdot = xs.reshape(-1), vs.reshape(-1)
+        d = self.frac_samples(rows, Z, H, M)
+        y = Y.reshape(RM, m)
+        fz = asm.frozen(P, z, x, xdot, d)
+        need_jac = jac or rows.rscale is None
+        r, Jy, F, Rm = asm.evaluate(P, fz, y, jac=need_jac and not fast)
+        Pn = np.zeros((RM, asm.nh_all))
+        Pn[:, 1:] = y[:, asm.ip]
+        h, g, gp, vrel, dq_dp, dq_dq = self._rates(rows, P, fz, z, y, Pn, xdot, d, M, need_jac)
+        gt = g.reshape(R, M, n_s).transpose(0, 2, 1)
+        Rg = _ddt(_analyse(gt, H), rows.omega)
+        Phi = self.invariant_values(rows, zt, gt, xs)
+        Rs = Rg - _analyse(h.reshape(R, M, n_s).transpose(0, 2, 1), H)
+        self.put_invariants(Rs, Phi)
+        out = {"Rs": Rs, "r": r.reshape(R, M, m), "FT": Rm[:, 1].reshape(R, M),
+               "Pmin": (Pn[:, 1:].reshape(R, -1).min(axis=1) if asm.nh_all > 1 else np.full(R, np.nan))}
+        if full:
+            out.update(F=F, Rm=Rm, P=Pn, z=z)
+        if not need_jac:
+            out["phi"] = self.merit(rows, out)
+            return out
+        # ---- partials at the instants (they set the residual scales of rows without any)
+        if fast:
+            partials = self._partials_fast(rows, P, fz, z, y, vrel, d, r, h, dq_dp, dq_dq, M)
+            if partials[0] is None:
+                partials = None
+        else:
+            partials = self._partials_generic(rows, P, fz, z, y, vrel, d, r, Jy, h, dq_dp, dq_dq, M, jac)
+        out["phi"] = self.merit(rows, out)
+        if partials is None or not jac:
+            return out
+        return self._newton_system(rows, out, Rg, Phi, partials, gp, H, M)
+
+    def _rates(self, rows: _Rows, P: Prepared, fz, z, y, Pn, xdot, d, M: int, need_jac: bool):
+        """State rates ``h`` and conserved quantities ``g`` (with ``gp = dg/dz``) at the instants, (R*M, n_s) each.
+
+        Also returns the relative velocities ``vrel`` (R*M, nmech) of the
+        mechanical elements and, with ``need_jac``, the inertance partials
+        ``dq_dp``, ``dq_dq`` (one (R*M,) array per inertance; empty lists
+        otherwise).
+        """
+        asm, structure = self.asm, self.structure
+        els = structure.els
+        RM, n_s = z.shape[0], structure.n_s
+        h = np.empty((RM, n_s))
+        g = z.copy()
+        gp = np.ones((RM, n_s))
+        h[:, asm.zu] = y[:, asm.iv]
+        dpb = Pn[:, asm.br_a] - Pn[:, asm.br_b]
+        dq_dp, dq_dq = [], []
+        for k, i in enumerate(asm.ine):
+            el, ep = els[i].element, P.eparams[i]
+            dp, q = dpb[:, structure.nr + k], z[:, asm.zq[k]]
+            h[:, asm.zq[k]] = el.flow_derivative(ep, dp, q)
+            if need_jac:
+                fp = getattr(el, "flow_partials", None)
+                if fp is not None:
+                    a, b = fp(ep, dp, q)
+                else:
+                    a = _fd(lambda t: el.flow_derivative(ep, t, q), dp)
+                    b = _fd(lambda t: el.flow_derivative(ep, dp, t), q)
+                dq_dp.append(a)
+                dq_dq.append(b)
+        for k in range(structure.nc):
+            l = asm.zs[k]
+            h[:, l] = y[:, asm.iqc[k]]
+            g[:, l], gp[:, l] = self.compliance_volume(P, k, z[:, l], np.repeat(rows.zrest[:, l], M))
+        V = np.zeros((RM, asm.nm_all))
+        V[:, 1] = xdot
+        V[:, 2:] = y[:, asm.iv]
+        vrel = V[:, asm.mech_a] - V[:, asm.mech_b]
+        for i, idx in structure.zint.items():
+            k = asm.frac_pos[i]
+            h[:, idx] = np.asarray(els[i].element.state_rhs(P.eparams[i], fz["u"][:, k], vrel[:, k], d.get(i),
+                                                             z[:, idx].T)).T
+        return h, g, gp, vrel, dq_dp, dq_dq
+
+    def _newton_system(self, rows: _Rows, out: dict, Rg, Phi, partials, gp, H: int, M: int) -> dict:
+        """Add the Newton system to the evaluation ``out``: ``Reff``, ``Gt`` and ``J`` (dense) or the partials.
+
+        ``partials`` is ``(G_t, hz_t, hd_t, h_lin)`` of :meth:`_partials_fast`;
+        above ``dense_max`` unknowns ``hz``, ``hd`` and ``gp`` are kept for the
+        matrix-free solve instead of ``J``.
+        """
+        structure = self.structure
+        R, n_s = rows.R, structure.n_s
+        G_t, hz_t, hd_t, h_lin = partials
+        Reff = Rg - _analyse(h_lin.reshape(R, M, n_s).transpose(0, 2, 1), H)
+        self.put_invariants(Reff, Phi)
+        nfe = len(structure.fe)
+        hz = hz_t.reshape(n_s, n_s, R, M).transpose(2, 0, 1, 3)
+        hd = hd_t.reshape(n_s, nfe, R, M).transpose(2, 0, 1, 3)
+        out.update(Reff=Reff, Gt=G_t)
+        if n_s * (2 * H + 1) <= self.settings.dense_max:
+            out["J"] = self.jacobian(rows, H, M, hz, hd, gp)
+        else:
+            out.update(hz=hz, hd=hd, gp=gp.reshape(R, M, n_s))
+        return out
+
+    def _partials_fast(self, rows, P, fz, z, y, vrel, d, r, h, dq_dp, dq_dq, M):
+        """Eliminated partials in instants-last layout via the block-triangular solve.
+
+        Returns ``G_t`` (m, 1 + n_s + nfe, N) = ``r_y^-1 [r, r_z, r_d]``,
+        ``hz_t`` (n_s, n_s, N), ``hd_t`` (n_s, nfe, N) and ``h_lin`` (N, n_s);
+        only sets the residual scales (and returns Nones) when the rows have
+        none yet and no Jacobian is wanted.
+        """
+        asm, structure = self.asm, self.structure
+        els = structure.els
+        N = z.shape[0]
+        m, n_s = structure.m, structure.n_s
+        fe = structure.fe
+        nfe = len(fe)
+        u = fz["u"]
+        FUt = np.empty((structure.nmech, N))
+        FDt = np.empty((nfe, N))
+        vdep = set(P.vdep)
+        Jt = np.empty((m, m, rows.R, M))                                      # (m, m, N)
+        Jt[...] = rows.prep.K0.transpose(1, 2, 0)[..., None]
+        Jt = Jt.reshape(m, m, N)
+        for k, i in enumerate(asm.mech):
+            el, ep = els[i].element, P.eparams[i]
+            fu, fv, fdd = el.partials(ep, u[:, k], vrel[:, k], d.get(i), None)
+            FUt[k] = fu
+            if i in structure.fe_elem:
+                FDt[structure.fe_elem[i]] = fdd
+            if k in vdep:
+                a, b = asm.mech_a[k] - 2, asm.mech_b[k] - 2
+                if a >= 0:
+                    Jt[a, a] += fv
+                if b >= 0:
+                    Jt[b, b] += fv
+                if a >= 0 and b >= 0:
+                    Jt[a, b] -= fv
+                    Jt[b, a] -= fv
+        for k, i in enumerate(asm.res):
+            dp_dq = els[i].element.dpressure_drop(P.eparams[i], y[:, asm.iqr[k]])
+            Jt[structure.nmf + structure.nhf + k, asm.iqr[k]] -= dp_dq
+        q = 1 + n_s + nfe
+        bt = np.empty((m, q, N))
+        bt[:, 0, :] = r.T
+        bt[:, 1:1 + n_s, :] = structure.rz_const[:, :, None]
+        if structure.nmf:
+            bt[:structure.nmf, 1:1 + n_s, :] += np.tensordot(structure.Su, FUt, axes=(0, 0))
+        bt[:, 1 + n_s:, :] = 0.0
+        for j, f in enumerate(fe):
+            bt[:structure.nmf, 1 + n_s + j, :] = structure.Dmf[structure.fpos[f]][:, None] * FDt[j][None, :]
+        if rows.rscale is None:
+            R = rows.R
+            Jm = np.abs(Jt).reshape(m, m, R, M).max(axis=3).transpose(2, 0, 1)
+            rzm = np.abs(bt[:, 1:1 + n_s, :]).reshape(m, n_s, R, M).max(axis=3).transpose(2, 0, 1)
+            rows.rscale = self._scale_from(rows, Jm, rzm)
+        Gt = self.tri.solve_t(Jt, bt)
+        # h_y @ G from the structure of h_y: u' = v, compliance volume rate q, inertance dp
+        hyG = np.zeros((n_s, q, N))
+        hyG[asm.zu] = Gt[asm.iv]
+        hyG[asm.zs] = Gt[asm.iqc]
+        for k in range(structure.ni):
+            pa, pb = structure.ine_p[k]
+            acc = np.zeros((q, N))
+            if pa is not None:
+                acc += Gt[pa]
+            if pb is not None:
+                acc -= Gt[pb]
+            hyG[asm.zq[k]] = acc * dq_dp[k]
+        h_lin = h - hyG[:, 0, :].T
+        hz_t = -hyG[:, 1:1 + n_s, :]
+        for k in range(structure.ni):
+            hz_t[asm.zq[k], asm.zq[k]] += dq_dq[k]
+        hd_t = -hyG[:, 1 + n_s:, :]
+        return Gt, hz_t, hd_t, h_lin
+
+    def _partials_generic(self, rows, P, fz, z, y, vrel, d, r, Jy, h, dq_dp, dq_dq, M, jac):
+        """As :meth:`_partials_fast` with dense LU solves and internal element states."""
+        asm, structure = self.asm, self.structure
+        els = structure.els
+        RM = z.shape[0]
+        m, n_s = structure.m, structure.n_s
+        u = fz["u"]
+        fe = structure.fe
+        nfe = len(fe)
+        FU = np.zeros((RM, structure.nmech))
+        FD = np.zeros((RM, nfe))
+        for k, i in enumerate(asm.mech):
+            el, ep = els[i].element, P.eparams[i]
+            zi = z[:, structure.zint[i]].T if i in structure.zint else None
+            fu, _, fdd = el.partials(ep, u[:, k], vrel[:, k], d.get(i), zi)
+            FU[:, k] = fu
+            if i in structure.fe_elem:
+                FD[:, structure.fe_elem[i]] = fdd
+        r_z = np.broadcast_to(structure.rz_const, (RM, m, n_s)).copy()
+        if structure.nmf:
+            r_z_mech = FU @ structure.Su.reshape(structure.nmech, -1)      # force-balance rows
+            r_z[:, :structure.nmf, :] += r_z_mech.reshape(RM, structure.nmf, n_s)
+        h_y = np.broadcast_to(structure.hy_const, (RM, n_s, m)).copy()
+        h_z = np.zeros((RM, n_s, n_s))
+        h_d = np.zeros((RM, n_s, nfe))
+        if structure.zint:
+            self._internal_partials(P, fz, z, vrel, d, r_z, h_y, h_z, h_d)
+        if rows.rscale is None:
+            R = rows.R
+            Jm = np.abs(Jy).reshape(R, M, m, m).max(axis=1) if m else np.zeros((R, 0, 0))
+            rzm = np.abs(r_z).reshape(R, M, m, n_s).max(axis=1)
+            rows.rscale = self._scale_from(rows, Jm, rzm)
+        if not jac:
+            return None
+        r_d = np.zeros((RM, m, nfe))
+        for j, f in enumerate(fe):
+            r_d[:, :structure.nmf, j] = FD[:, j, None] * structure.Dmf[structure.fpos[f]][None, :]
+        for k in range(structure.ni):
+            l = asm.zq[k]
+            pa, pb = structure.ine_p[k]
+            if pa is not None:
+                h_y[:, l, pa] += dq_dp[k]
+            if pb is not None:
+                h_y[:, l, pb] -= dq_dp[k]
+            h_z[:, l, l] += dq_dq[k]
+        rhs = np.concatenate([r[:, :, None], r_z, r_d], axis=2)
+        G = (self.tri.solve(Jy, rhs) if self.tri is not None else _solve_small(Jy, rhs)) if m else rhs
+        hyG = np.einsum("qlm,qmc->qlc", h_y, G) if m else np.zeros((RM, n_s, rhs.shape[2]))
+        h_lin = h - hyG[:, :, 0]
+        hz_t = (h_z - hyG[:, :, 1:1 + n_s]).transpose(1, 2, 0)
+        hd_t = (h_d - hyG[:, :, 1 + n_s:]).transpose(1, 2, 0)
+        return G.transpose(1, 2, 0), hz_t, hd_t, h_lin
+
+    def _internal_partials(self, P, fz, z, vrel, d, r_z, h_y, h_z, h_d):
+        """Finite-difference partials of mechanical elements with internal states."""
+        asm, structure = self.asm, self.structure
+        els = structure.els
+        u = fz["u"]
+        for i, idx in structure.zint.items():
+            k = asm.frac_pos[i]
+            el, ep = els[i].element, P.eparams[i]
+            zi = z[:, idx].T.copy()
+            v = vrel[:, k] if k in P.vdep else None
+            di = d.get(i)
+
+            def rhs(uu, vv, dd, zz):
+                return np.asarray(el.state_rhs(ep, uu, vv, dd, zz)).T
+
+            for j in range(len(idx)):
+                def with_j(t, j=j):
+                    zz = zi.copy()
+                    zz[j] = t
+                    return zz
+
+                dF = _fd(lambda t: el.force(ep, u[:, k], v, di, with_j(t)), zi[j])
+                r_z[:, :structure.nmf, idx[j]] += dF[:, None] * structure.Dmf[k][None, :]
+                h_z[:, idx, idx[j]] += _fd_vec(lambda t: rhs(u[:, k], vrel[:, k], di, with_j(t)), zi[j])
+            du = _fd_vec(lambda t: rhs(t, vrel[:, k], di, zi), u[:, k])
+            h_z[:, idx, :] += du[:, :, None] * structure.Cu[k][None, None, :]
+            dv = _fd_vec(lambda t: rhs(u[:, k], t, di, zi), vrel[:, k])
+            for col, sg in ((asm.mech_a[k], 1.0), (asm.mech_b[k], -1.0)):
+                if col >= 2:
+                    h_y[:, idx, asm.iv[col - 2]] += sg * dv
+            if di is not None and i in structure.fe_elem:
+                h_d[:, idx, structure.fe_elem[i]] += _fd_vec(lambda t: rhs(u[:, k], vrel[:, k], t, zi), di)
+
+    def algebraic(self, rows: _Rows, Z: np.ndarray, Y0: np.ndarray, H: int, tol: float = 1e-13,
+                  maxiter: int = 30) -> np.ndarray:
+        """Solve the algebraic equations at the M instants of Y0 (R, M, m) for given states Z."""
+        asm, structure = self.asm, self.structure
+        R, M = rows.R, Y0.shape[1]
+        if structure.m == 0:
+            return Y0.copy()
+        P = rows.flat(M)
+        z = _synth(Z, M).transpose(0, 2, 1).reshape(R * M, structure.n_s)
+        xs, vs = self.excitation(rows, M)
+        d = self.frac_samples(rows, Z, H, M)
+        fz = asm.frozen(P, z, xs.reshape(-1), vs.reshape(-1), d)
+        y = Y0.reshape(R * M, structure.m).copy()
+        ysc = np.repeat(rows.yscale, M, axis=0)
+        for _ in range(maxiter):
+            r, J, _, _ = asm.evaluate(P, fz, y)
+            rhs = r[:, :, None]
+            dy = (self.tri.solve(J, rhs) if self.tri is not None else _solve_small(J, rhs))[:, :, 0]
+            y = y - dy
+            if not np.all(np.abs(dy) <= tol * np.maximum(np.abs(y), ysc)):
+                continue
+            break
+        return y.reshape(R, M, structure.m)
+
+    # ---------------------------------------------------------------- invariants
+    def invariant_values(self, rows: _Rows, zt, gt, xs) -> list:
+        """Mean over the period of each region's volume balance [m^3], (R,) each."""
+        out = []
+        for inv in self.structure.invariants:
+            phi = np.zeros(rows.R)
+            for l, t, s in inv["u"]:
+                phi += s * rows.prep.areas[:, t] * zt[:, l].mean(axis=1)
+            for t, s in inv["x"]:
+                phi += s * rows.prep.areas[:, t] * xs.mean(axis=1)
+            for k, s in inv["c"]:
+                phi += s * gt[:, self.asm.zs[k]].mean(axis=1)
+            out.append(phi)
+        return out
+
+    def put_invariants(self, Rs, Phi) -> None:
+        for inv, phi in zip(self.structure.invariants, Phi):
+            Rs[:, inv["pivot"], 0] = phi
+
+    def invariant_scale(self, rows: _Rows, inv) -> np.ndarray:
+        sc = np.zeros(rows.R)
+        for l, t, s in inv["u"]:
+            sc += np.abs(rows.prep.areas[:, t]) * rows.zscale[:, l]
+        for k, s in inv["c"]:
+            sc += rows.gscale[:, self.asm.zs[k]]
+        return np.maximum(sc, 1e-300)
+
+    # ---------------------------------------------------------------- merit
+    def merit(self, rows: _Rows, ev: dict) -> np.ndarray:
+        """Mean square of the scaled state and algebraic residuals, (R,) [-]."""
+        Rs = ev["Rs"] / (rows.omega[:, None, None] * rows.gscale[:, :, None])
+        for inv in self.structure.invariants:
+            Rs[:, inv["pivot"], 0] = ev["Rs"][:, inv["pivot"], 0] / self.invariant_scale(rows, inv)
+        phi = np.mean(Rs ** 2, axis=(1, 2)) if Rs.size else np.zeros(rows.R)
+        if ev["r"].size:
+            phi = phi + np.mean((ev["r"] / rows.rscale[:, None, :]) ** 2, axis=(1, 2))
+        return np.where(np.isfinite(phi), phi, np.inf)
+
+    def _scale_from(self, rows: _Rows, Jm, rzm) -> np.ndarray:
+        """Scale (R, m) of each algebraic equation from the largest partials over the instants.
+
+        ``Jm`` (R, m, m) and ``rzm`` (R, m, n_s) are ``max_j |dr/dy|`` and
+        ``max_j |dr/dz|``; the scale is ``sum |d r/d var| * scale(var)``.
+        """
+        if self.structure.m == 0:
+            return np.ones((rows.R, 0))
+        sc = np.einsum("ric,rc->ri", Jm, rows.yscale) + np.einsum("ril,rl->ri", rzm, rows.zscale)
+        return np.maximum(sc, 1e-300 + 1e-12 * sc.max(axis=1, keepdims=True))

@@ -1,0 +1,197 @@
+"""What HB needs to know of an assembly (:class:`_Structure`) and of a batch of rows (:class:`_Rows`).
+
+Also the keys of an evaluation (the dict of :meth:`_HB.evaluate`) and
+:func:`_ev_take`, which selects rows of one.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ...assembler import Assembly, Prepared
+
+
+class _Structure:
+    """Index maps from an :class:`Assembly` that HB needs (independent of the batch)."""
+
+    def __init__(self, asm: Assembly):
+        self.asm = asm
+        els = asm.network.elements
+        self.els = els
+        self.n_s, self.m = asm.n_states, asm.m
+        self.nmf, self.nhf = len(asm.mech_free), len(asm.hyd_free)
+        self.nr, self.ni, self.nc = len(asm.res), len(asm.ine), len(asm.com)
+        self.nmech = len(asm.mech)
+        n_s = self.n_s
+        # element displacement u_k = sum_l Cu[k, l] z_l + cx[k] x
+        self.Cu = np.zeros((self.nmech, n_s))
+        self.cx = np.zeros(self.nmech)
+        for k in range(self.nmech):
+            for col, sg in ((asm.mech_a[k], 1.0), (asm.mech_b[k], -1.0)):
+                if col >= 2:
+                    self.Cu[k, asm.zu[col - 2]] += sg
+                elif col == 1:
+                    self.cx[k] += sg
+        # force-balance rows: r[n] gets Dm[k, 2+n] F_k
+        self.Dmf = asm.Dm[:, 2:]                                   # (nmech, nmf)
+        self.Su = self.Dmf[:, :, None] * self.Cu[:, None, :]       # (nmech, nmf, n_s)
+        self.frac = list(asm.frac)
+        self.fpos = [asm.frac_pos[i] for i in self.frac]
+        self.nf = len(self.frac)
+        self.Cf = self.Cu[self.fpos] if self.nf else np.zeros((0, n_s))
+        self.cxf = self.cx[self.fpos] if self.nf else np.zeros(0)
+        self.fparam = [type(els[i].element).fractional for i in self.frac]
+        # fractional elements whose displacement involves states (the others depend on x only)
+        self.fe = [f for f in range(self.nf) if np.any(self.Cf[f] != 0.0)]
+        self.fe_elem = {self.frac[f]: j for j, f in enumerate(self.fe)}
+        # constant state couplings of the algebraic residual
+        self.rz_const = np.zeros((self.m, n_s))
+        for k in range(self.ni):
+            for h in range(1, asm.nh_all):
+                self.rz_const[self.nmf + h - 1, asm.zq[k]] += asm.Dbr[self.nr + k, h]
+        for k in range(self.nc):
+            self.rz_const[self.nmf + self.nhf + self.nr + k, asm.zs[k]] = -1.0
+        # state rates h: u' = v, (conservative) compliance volume rate q
+        self.hy_const = np.zeros((n_s, self.m))
+        for i in range(self.nmf):
+            self.hy_const[asm.zu[i], asm.iv[i]] = 1.0
+        for k in range(self.nc):
+            self.hy_const[asm.zs[k], asm.iqc[k]] = 1.0
+        # inertance pressure columns in y (None for ground)
+        self.ine_p = []
+        for k in range(self.ni):
+            a, b = asm.br_a[self.nr + k], asm.br_b[self.nr + k]
+            self.ine_p.append((asm.ip[a - 1] if a >= 1 else None, asm.ip[b - 1] if b >= 1 else None))
+        self.is_com = np.zeros(n_s, dtype=bool)
+        self.is_com[asm.zs] = True
+        self.zint = dict(asm.zint)
+        self.invariants = self._find_invariants()
+
+    def _find_invariants(self) -> list[dict]:
+        """Volume balances of closed incompressible hydraulic regions.
+
+        Returns one dict per region: ``pivot`` (state whose mean equation it
+        replaces), ``u`` list of ``(state, transformer, sign)``, ``x`` list of
+        ``(transformer, sign)``, ``c`` list of ``(compliance k, sign)``.
+        """
+        asm = self.asm
+        nh = asm.nh_all
+        parent = list(range(nh))
+
+        def find(i):
+            while parent[i] != i:
+                parent[i] = parent[parent[i]]
+                i = parent[i]
+            return i
+
+        for k in range(self.nr + self.ni):
+            a, b = find(asm.br_a[k]), find(asm.br_b[k])
+            if a != b:
+                parent[max(a, b)] = min(a, b)
+        comps: dict[int, set] = {}
+        for n in range(1, nh):
+            comps.setdefault(find(n), set()).add(n)
+        g0 = find(0)
+        out, used = [], set()
+        for root, region in comps.items():
+            if root == g0:
+                continue
+            inv = {"u": [], "x": [], "c": []}
+            for t in range(len(asm.tr)):
+                s = float((asm.tr_ha[t] in region) - (asm.tr_hb[t] in region))
+                if s == 0.0:
+                    continue
+                for col, sg in ((asm.tr_ma[t], 1.0), (asm.tr_mb[t], -1.0)):
+                    if col >= 2:
+                        inv["u"].append((int(asm.zu[col - 2]), t, s * sg))
+                    elif col == 1:
+                        inv["x"].append((t, s * sg))
+            for k in range(self.nc):
+                kk = self.nr + self.ni + k
+                s = float((asm.br_b[kk] in region) - (asm.br_a[kk] in region))
+                if s != 0.0:
+                    inv["c"].append((k, s))
+            # net structural coefficient per state
+            coef: dict[int, float] = {}
+            for l, t, s in inv["u"]:
+                coef[l] = coef.get(l, 0.0) + s
+            for k, s in inv["c"]:
+                coef[int(asm.zs[k])] = coef.get(int(asm.zs[k]), 0.0) + s
+            cands = [l for l, c in coef.items() if c != 0.0 and l not in used]
+            if not cands:
+                continue
+            inv["pivot"] = min(cands)
+            used.add(inv["pivot"])
+            out.append(inv)
+        return out
+
+
+class _Rows:
+    """Batch rows solved together: parameters, excitation, rest values, scales."""
+
+    def __init__(self, structure: _Structure, prep: Prepared, omega, amp, zrest, yrest):
+        self.prep = prep
+        self.R = prep.B
+        self.omega = np.asarray(omega, dtype=float)
+        self.amp = np.asarray(amp, dtype=float)
+        self.zrest, self.yrest = zrest, yrest
+        self.alpha = (np.stack([prep.eparams[i][p] for i, p in zip(structure.frac, structure.fparam)], axis=1)
+                      if structure.nf else np.zeros((self.R, 0)))
+        self.zscale = np.ones((self.R, structure.n_s))
+        self.yscale = np.ones((self.R, structure.m))
+        self.gscale = np.ones((self.R, structure.n_s))
+        self.rscale = None
+        self._flat: dict = {}
+
+    _ARRAYS = ("omega", "amp", "zrest", "yrest", "alpha", "zscale", "yscale", "gscale")
+
+    def take(self, idx) -> "_Rows":
+        """The rows ``idx`` (scales and residual scales included)."""
+        idx = np.asarray(idx, dtype=int)
+        new = object.__new__(_Rows)
+        new.prep = self.prep.take(idx)
+        new.R = len(idx)
+        for a in self._ARRAYS:
+            setattr(new, a, getattr(self, a)[idx])
+        new.rscale = None if self.rscale is None else self.rscale[idx]
+        new._flat = {}
+        return new
+
+    def flat(self, M: int, k0: bool = True) -> Prepared:
+        """The rows' Prepared repeated over M instants (row-major: row, instant).
+
+        With ``k0=False`` the constant Jacobian ``K0`` is left out (a
+        placeholder), for evaluations that do not ask the assembler for its
+        Jacobian.
+        """
+        key = (M, k0)
+        if key not in self._flat:
+            idx = np.repeat(np.arange(self.R), M)
+            p = self.prep
+            if k0:
+                self._flat = {key: p.take(idx)}
+            else:
+                m = p.K0.shape[1]
+                self._flat = {key: replace(p, B=len(idx), K0=np.zeros((0, m, m)), areas=p.areas[idx],
+                                           eparams=[{k: v[idx] for k, v in ep.items()} for ep in p.eparams])}
+        return self._flat[key]
+
+# ---------------------------------------------------------------------------
+# evaluations
+# ---------------------------------------------------------------------------
+
+_ROW_KEYS = ("Rs", "Reff", "r", "FT", "J", "phi", "Pmin", "hz", "hd", "gp")
+_FLAT_KEYS = ("Gt",)  #: instants-last arrays (..., R*M)
+
+
+def _ev_take(ev: dict, idx: np.ndarray, M: int) -> dict:
+    """The rows ``idx`` of an evaluation."""
+    flat = (idx[:, None] * M + np.arange(M)).reshape(-1)
+    out = {}
+    for k, v in ev.items():
+        if k in _ROW_KEYS:
+            out[k] = v[idx]
+        elif k in _FLAT_KEYS:
+            out[k] = v[..., flat]
+    return out
