@@ -7,10 +7,14 @@ outputs are written and say so); 130 interrupted.
 """
 from __future__ import annotations
 
+import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import List, Optional
 
 import typer
+
+from .cli_support import EXIT_INTERRUPT, EXIT_NOT_CONVERGED, err, fail, guard, interrupts_deferred, parse_amplitudes
 
 __all__ = ["register", "fit_command", "study_command", "parse_vary"]
 
@@ -55,6 +59,114 @@ def _settings(model, method, points_per_period, tolerance, max_periods):
     return st
 
 
+@dataclass
+class _FitSetup:
+    """What ``bushframe fit`` fits, resolved from its options.
+
+    Attributes
+    ----------
+    model : Model
+        The start (``--set`` applied).
+    free : list of str or None
+        ``--vary`` (None: the model file's ``vary`` flags).
+    measured : MeasuredData
+    amplitudes_m : ndarray or None
+        ``--amplitudes`` [m] (None: all of the data set's).
+    K0 : float or None
+        ``--k0`` [N/m].
+    method : str
+    settings
+        Solver settings of ``method``.
+    """
+
+    model: object
+    free: list | None
+    measured: object
+    amplitudes_m: object
+    K0: float | None
+    method: str
+    settings: object
+
+
+def _setup_fit(model_file, data, vary, method, max_nfev, amplitudes, k0, set_, points_per_period, tolerance,
+               max_periods) -> _FitSetup:
+    """Model, data, free parameters, method and solver settings of ``bushframe fit``, all checked."""
+    from .data import load_measured  # noqa: PLC0415
+    from .errors import InputError  # noqa: PLC0415
+    from .fit import default_method, hb_available  # noqa: PLC0415
+    from .model import load_model, parse_assignment  # noqa: PLC0415
+    from .units import parse_quantity  # noqa: PLC0415
+
+    overrides = dict(parse_assignment(s) for s in set_)
+    model = load_model(model_file, overrides)
+    names = parse_vary(vary)
+    measured = load_measured(data)
+    amps = parse_amplitudes(amplitudes) if amplitudes else None
+    K0 = parse_quantity(k0, expected="N/m", file="command line") if k0 else None
+    if max_nfev is not None and max_nfev < 1:
+        raise InputError(f"--max-nfev {max_nfev}: must be at least 1", file="command line")
+    meth = method or default_method(model)
+    if meth not in ("tf", "rk4gl", "hb"):
+        raise InputError(f"unknown method {meth!r}", file="command line", hint="choose one of tf, rk4gl, hb")
+    if meth == "hb" and not hb_available():
+        raise InputError("method 'hb' is not available: bushframe.solvers.hb cannot be imported",
+                         file="command line", hint="use --method rk4gl")
+    settings = _settings(model, meth, points_per_period, tolerance, max_periods)
+    return _FitSetup(model, names, measured, amps, K0, meth, settings)
+
+
+def _fit_progress(quiet: bool, verbose: bool):
+    """The fitter's progress callback.
+
+    --verbose: every residual evaluation; default: the best cost at each LM
+    iteration, at most once a second; --quiet: nothing.
+    """
+    state = {"best": None, "shown": 0.0}
+
+    def progress(ev):
+        if quiet:
+            return
+        if ev.get("event") == "residual":
+            c = ev["cost"]
+            if state["best"] is None or c < state["best"]:
+                state["best"] = c
+            if verbose:
+                err.print(f"  evaluation {ev['nfev']}: cost {c:.6g}")
+        elif ev.get("event") == "jacobian" and not verbose and state["best"] is not None:
+            now = time.monotonic()
+            if now - state["shown"] >= 1.0:
+                state["shown"] = now
+                err.print(f"  iteration {ev['njev']}: best cost {state['best']:.6g}")
+    return progress
+
+
+def _report_fit(res, paths: dict, quiet: bool) -> None:
+    """Per fit: the stop reason, RMS errors and parameters; the files written; exit 3 unless every fit succeeded."""
+    from .fit import PerAmplitudeFit  # noqa: PLC0415
+    from .parameters import amplitude_key  # noqa: PLC0415
+
+    parts = res.results.items() if isinstance(res, PerAmplitudeFit) else [(None, res)]
+    if not quiet:
+        for a, r in parts:
+            head = f"[{amplitude_key(a)}] " if a is not None else ""
+            err.print(f"{head}{r.message} after {r.iterations} iterations, {r.nfev} evaluations "
+                      f"({r.n_model_evals} parameter sets), {r.elapsed_s:.2f} s")
+            eps = ", ".join(f"{amplitude_key(k)} {100 * v:.2f} %" if v is not None else f"{amplitude_key(k)} -"
+                            for k, v in r.rms.items())
+            err.print(f"{head}RMS error (eq. 13): {eps}")
+            for k, p in r.parameters.items():
+                se = f" +- {p.stderr:.3g}" if p.stderr is not None else " (not identifiable)"
+                flag = f" [on {p.at_bound} bound]" if p.at_bound else ""
+                err.print(f"{head}  {k} = {p.value:.6g}{se}{flag}")
+            for c in r.non_identifiable:
+                err.print(f"{head}  note: {c['text']}")
+        err.print("wrote " + ", ".join(str(p) for p in paths.values()))
+    bad = [r for _, r in parts if not r.success]
+    if bad:
+        err.print("warning: " + "; ".join(r.message for r in bad))
+        raise typer.Exit(EXIT_NOT_CONVERGED)
+
+
 def fit_command(
     model_file: Path = typer.Argument(..., help="model file (YAML), e.g. model_defs/II.yaml"),
     data: Path = typer.Option(..., "--data", help="measured dynamic stiffness CSV"),
@@ -91,84 +203,27 @@ def fit_command(
 
       bushframe fit model_defs/IV-1.yaml --data examples/data/measured_dynamic_stiffness.csv --vary k_r,eta_c,mu_c
     """
-    from .cli import (EXIT_INTERRUPT, EXIT_NOT_CONVERGED, _fail, _guard, _interrupts_deferred,  # noqa: PLC0415
-                      err, parse_amplitudes)
-    from .data import load_measured  # noqa: PLC0415
-    from .errors import BushframeError, InputError  # noqa: PLC0415
-    from .fit import PerAmplitudeFit, default_method, fit, hb_available, write_fit  # noqa: PLC0415
-    from .model import load_model, parse_assignment  # noqa: PLC0415
-    from .parameters import amplitude_key  # noqa: PLC0415
-    from .units import parse_quantity  # noqa: PLC0415
-
-    import time  # noqa: PLC0415
-
-    state = {"best": None, "shown": 0.0}
-
-    def progress(ev):
-        """--verbose: every residual evaluation; default: the best cost at each LM iteration, at most 1/s."""
-        if quiet:
-            return
-        if ev.get("event") == "residual":
-            c = ev["cost"]
-            if state["best"] is None or c < state["best"]:
-                state["best"] = c
-            if verbose:
-                err.print(f"  evaluation {ev['nfev']}: cost {c:.6g}")
-        elif ev.get("event") == "jacobian" and not verbose and state["best"] is not None:
-            now = time.monotonic()
-            if now - state["shown"] >= 1.0:
-                state["shown"] = now
-                err.print(f"  iteration {ev['njev']}: best cost {state['best']:.6g}")
+    from .errors import BushframeError  # noqa: PLC0415
+    from .fit import fit, write_fit  # noqa: PLC0415
 
     try:
-        overrides = dict(parse_assignment(s) for s in set_)
-        model = load_model(model_file, overrides)
-        names = parse_vary(vary)
-        measured = load_measured(data)
-        amps = parse_amplitudes(amplitudes) if amplitudes else None
-        K0 = parse_quantity(k0, expected="N/m", file="command line") if k0 else None
-        if max_nfev is not None and max_nfev < 1:
-            raise InputError(f"--max-nfev {max_nfev}: must be at least 1", file="command line")
-        meth = method or default_method(model)
-        if meth not in ("tf", "rk4gl", "hb"):
-            raise InputError(f"unknown method {meth!r}", file="command line", hint="choose one of tf, rk4gl, hb")
-        if meth == "hb" and not hb_available():
-            raise InputError("method 'hb' is not available: bushframe.solvers.hb cannot be imported",
-                             file="command line", hint="use --method rk4gl")
-        settings = _settings(model, meth, points_per_period, tolerance, max_periods)
+        setup = _setup_fit(model_file, data, vary, method, max_nfev, amplitudes, k0, set_, points_per_period,
+                           tolerance, max_periods)
         if not quiet:
-            err.print(f"fitting model {model.name} ({model_file}) to {data} ({len(measured)} points), method {meth}"
-                      + (", per amplitude" if per_amplitude else ""))
-        with _guard(verbose):
-            res = fit(model, measured, vary=names, per_amplitude=per_amplitude, method=meth, settings=settings,
-                      max_nfev=max_nfev, K0=K0, amplitudes=amps, progress=progress)
-            with _interrupts_deferred():  # the fitted files form one consistent set
+            err.print(f"fitting model {setup.model.name} ({model_file}) to {data} ({len(setup.measured)} points), "
+                      f"method {setup.method}" + (", per amplitude" if per_amplitude else ""))
+        with guard(verbose):
+            res = fit(setup.model, setup.measured, vary=setup.free, per_amplitude=per_amplitude, method=setup.method,
+                      settings=setup.settings, max_nfev=max_nfev, K0=setup.K0, amplitudes=setup.amplitudes_m,
+                      progress=_fit_progress(quiet, verbose))
+            with interrupts_deferred():  # the fitted files form one consistent set
                 paths = write_fit(res, out_dir, plot=not no_plot)
     except (BushframeError, KeyError) as exc:
-        _fail(exc)
+        fail(exc)
     except KeyboardInterrupt:
         err.print("interrupted")
         raise typer.Exit(EXIT_INTERRUPT)
-    parts = res.results.items() if isinstance(res, PerAmplitudeFit) else [(None, res)]
-    if not quiet:
-        for a, r in parts:
-            head = f"[{amplitude_key(a)}] " if a is not None else ""
-            err.print(f"{head}{r.message} after {r.iterations} iterations, {r.nfev} evaluations "
-                      f"({r.n_model_evals} parameter sets), {r.elapsed_s:.2f} s")
-            eps = ", ".join(f"{amplitude_key(k)} {100 * v:.2f} %" if v is not None else f"{amplitude_key(k)} -"
-                            for k, v in r.rms.items())
-            err.print(f"{head}RMS error (eq. 13): {eps}")
-            for k, p in r.parameters.items():
-                se = f" +- {p.stderr:.3g}" if p.stderr is not None else " (not identifiable)"
-                flag = f" [on {p.at_bound} bound]" if p.at_bound else ""
-                err.print(f"{head}  {k} = {p.value:.6g}{se}{flag}")
-            for c in r.non_identifiable:
-                err.print(f"{head}  note: {c['text']}")
-        err.print("wrote " + ", ".join(str(p) for p in paths.values()))
-    bad = [r for _, r in parts if not r.success]
-    if bad:
-        err.print("warning: " + "; ".join(r.message for r in bad))
-        raise typer.Exit(EXIT_NOT_CONVERGED)
+    _report_fit(res, paths, quiet)
 
 
 def study_command(
@@ -188,7 +243,6 @@ def study_command(
 
       bushframe study --data examples/data/measured_dynamic_stiffness.csv --out study
     """
-    from .cli import EXIT_INTERRUPT, _fail, _guard, err  # noqa: PLC0415
     from .errors import BushframeError  # noqa: PLC0415
     from .study import run_study  # noqa: PLC0415
 
@@ -197,10 +251,10 @@ def study_command(
             err.print(msg)
 
     try:
-        with _guard(verbose):
+        with guard(verbose):
             res = run_study(data, out_dir, quick=quick, method=method, models_dir=models, log=log)
     except (BushframeError, KeyError) as exc:
-        _fail(exc)
+        fail(exc)
     except KeyboardInterrupt:
         err.print("interrupted")
         raise typer.Exit(EXIT_INTERRUPT)

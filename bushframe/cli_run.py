@@ -1,0 +1,296 @@
+"""The work behind ``bushframe run`` (the command and its options are in :mod:`bushframe.cli`).
+
+In order: :func:`check_run_options`, :func:`setup_run` (model, grid, solver
+settings, chunk plan), :func:`check_out_dir`, :func:`announce_run`,
+:func:`sweep_keeping_partials` (the sweep; on Ctrl-C or SIGTERM the finished
+points go to ``OUT/stiffness.partial.csv`` and ``OUT/run.partial.json``),
+:func:`write_complete_results` and :func:`report_run`.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import typer
+from rich.markup import escape
+
+from .cli_support import (EXIT_INTERRUPT, EXIT_NOT_CONVERGED, ProgressBar, err, interrupts_deferred,
+                          parse_amplitudes, parse_freqs, parse_size, sigterm_as_interrupt)
+from .errors import BushframeError, InputError
+from .schema import SolverModel
+
+__all__ = ["RunSetup", "check_run_options", "setup_run", "check_out_dir", "announce_run", "run_record",
+           "sweep_keeping_partials", "write_complete_results", "report_run"]
+
+
+def _solver_settings(model, meth, points_per_period, max_periods, tolerance, history, quiet):
+    """Solver settings of ``meth``: for rk4gl the options given, else the model file's ``solver`` values."""
+    from .solvers.rk4gl import RK4GLSettings  # noqa: PLC0415
+    from .sweep import check_settings, default_settings  # noqa: PLC0415
+
+    given = {"--points-per-period": points_per_period, "--max-periods": max_periods,
+             "--tolerance": tolerance, "--history": history}
+    if meth != "rk4gl":
+        ignored = [k for k, v in given.items() if v is not None]
+        if ignored and not quiet:
+            err.print(f"[yellow]note:[/] {', '.join(ignored)} only apply to --method rk4gl; ignored for {meth}",
+                      markup=True)
+        return default_settings(model, meth) if meth == "hb" else None
+    file_options = model.solver_options
+    default_n_h = SolverModel.model_fields["points_per_period"].default
+    st = RK4GLSettings(
+        points_per_period=(points_per_period if points_per_period is not None
+                           else file_options.get("points_per_period", default_n_h)),
+        max_periods=max_periods if max_periods is not None else file_options.get("max_periods", 400),
+        tolerance=tolerance if tolerance is not None else file_options.get("tolerance", 1e-3),
+        history=history if history is not None else file_options.get("history"))
+    check_settings("rk4gl", st)
+    return st
+
+
+def check_out_dir(out_dir: Path) -> None:
+    """Fail before computing if the results could not be written."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create the output folder: {exc.strerror or exc}", file=str(out_dir),
+                         hint="choose another folder with --out") from None
+    if not out_dir.is_dir():
+        raise InputError("the output path is not a folder", file=str(out_dir), hint="give a folder with --out")
+    if not os.access(out_dir, os.W_OK | os.X_OK):
+        raise InputError("the output folder is not writable", file=str(out_dir),
+                         hint="choose another folder with --out")
+
+
+def _format_bytes(b: float) -> str:
+    """A memory size in KiB, MiB, GiB or TiB (three digits)."""
+    for unit, f in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20)):
+        if b >= f:
+            return f"{b / f:.3g} {unit}"
+    return f"{b / 2**10:.3g} KiB"
+
+
+@dataclass
+class RunSetup:
+    """What ``bushframe run`` computes, resolved from its options.
+
+    Attributes
+    ----------
+    model : Model
+    amplitudes_m, frequencies_hz : ndarray
+        The grid [m], [Hz].
+    measured : MeasuredData or None
+        ``--data`` (overlaid on the plot).
+    method : str
+    settings
+        Solver settings of ``method`` (None for tf).
+    memory_limit : float or None
+        ``--max-memory`` [bytes].
+    n_jobs : int
+        Worker processes asked for (``--jobs``, 0 resolved to the cores).
+    plan
+        The sweep's chunk plan (:func:`bushframe.sweep.plan_chunks`).
+    """
+
+    model: object
+    amplitudes_m: np.ndarray
+    frequencies_hz: np.ndarray
+    measured: object
+    method: str
+    settings: object
+    memory_limit: float | None
+    n_jobs: int
+    plan: object
+
+    @property
+    def n_rows(self) -> int:
+        """Points of the sweep."""
+        return len(self.amplitudes_m) * len(self.frequencies_hz)
+
+
+def check_run_options(fmt: str, method: str | None, jobs: int) -> int:
+    """Refuse an unknown --format or --method and a negative --jobs; the number of worker processes."""
+    from .output import FORMATS  # noqa: PLC0415
+    from .sweep import METHODS  # noqa: PLC0415
+
+    if fmt not in FORMATS:
+        raise InputError(f"--format {fmt!r} is unknown", file="command line", hint="choose csv or json")
+    if method is not None and method not in METHODS:
+        raise InputError(f"--method {method!r} is unknown", file="command line",
+                         hint=f"choose one of {', '.join(METHODS)}")
+    if jobs < 0:
+        raise InputError(f"--jobs {jobs}: must be 0 (one per core) or more", file="command line")
+    return jobs or (os.cpu_count() or 1)
+
+
+def setup_run(model_file, amplitudes, freqs, method, set_, data, points_per_period, tolerance, max_periods,
+               history, n_jobs, chunk_rows, max_memory, quiet) -> RunSetup:
+    """Model, grid, data, method, solver settings and chunk plan of ``bushframe run``, all checked."""
+    from .data import load_measured  # noqa: PLC0415
+    from .model import load_model, parse_assignment_text  # noqa: PLC0415
+    from .sweep import _check_grid, plan_chunks  # noqa: PLC0415
+
+    overrides = dict(parse_assignment_text(s) for s in set_)
+    model = load_model(model_file, overrides)
+    amps = parse_amplitudes(amplitudes)
+    fr = parse_freqs(freqs)
+    measured = load_measured(data) if data else None
+    meth = method or model.default_method()
+    settings = _solver_settings(model, meth, points_per_period, max_periods, tolerance, history, quiet)
+    limit = parse_size(max_memory) if max_memory is not None else None
+    _check_grid(amps, fr)
+    plan = plan_chunks(model, len(amps) * len(fr), meth, settings, jobs=n_jobs, chunk_rows=chunk_rows,
+                       memory_limit=limit)
+    return RunSetup(model, amps, fr, measured, meth, settings, limit, n_jobs, plan)
+
+
+def announce_run(setup: RunSetup, model_file, quiet: bool, verbose: bool) -> None:
+    """What is about to run (and, with --verbose, its settings and chunks); RK4 step warnings."""
+    plan = setup.plan
+    if not quiet:
+        err.print(f"model {setup.model.name} ({model_file}), method {setup.method}, {len(setup.amplitudes_m)} "
+                  f"amplitude(s) x {len(setup.frequencies_hz)} frequencies = {setup.n_rows} points"
+                  + (f", {plan.jobs} jobs" if plan.jobs > 1 else ""))
+    if verbose:
+        if setup.settings is not None:
+            err.print(f"settings: {setup.settings}")
+        err.print(f"chunks: {len(plan.chunks)} ({plan.reason}); memory estimate "
+                  f"{_format_bytes(plan.peak_bytes)} of {_format_bytes(plan.limit_bytes)} allowed")
+    if setup.method == "rk4gl" and not quiet:
+        _warn_stability(setup.model, setup.amplitudes_m, setup.frequencies_hz, setup.settings)
+
+
+def run_record(setup: RunSetup, amplitudes, freqs, set_, fmt, chunk_rows, no_plot, data) -> dict:
+    """The command's settings and data file, recorded in run.json (and run.partial.json)."""
+    return {"command_settings": {"amplitudes": amplitudes, "freqs": freqs, "n_amplitudes": len(setup.amplitudes_m),
+                                 "n_frequencies": len(setup.frequencies_hz), "method": setup.method,
+                                 "set": list(set_), "format": fmt, "jobs": setup.plan.jobs, "chunk_rows": chunk_rows,
+                                 "max_memory_bytes": setup.memory_limit, "plot": not no_plot},
+            "data": None if data is None else {"file": os.path.abspath(data), "n_points": len(setup.measured)}}
+
+
+def _say_nothing_finished(out_dir: Path) -> None:
+    """The message of an interrupt before any point had finished."""
+    err.print(f"interrupted before any point had finished; nothing written, "
+              f"complete results in {out_dir} (if any) are unchanged")
+
+
+def _keep_partial_and_exit(partial, setup: RunSetup, out_dir: Path, fmt: str, extra: dict,
+                           partial_points: list[int]) -> None:
+    """After an interrupted sweep: write the points finished since the last chunk, say where they are, exit 130.
+
+    ``partial_points``: number of finished points in the partial files after each write so far.
+    """
+    from .output import write_partial  # noqa: PLC0415
+
+    n_done = len(partial.done_rows)
+    if n_done and not (partial_points and partial_points[-1] == n_done):
+        try:  # the points finished since the last chunk; a second Ctrl-C waits for the files
+            with interrupts_deferred():
+                write_partial(partial, setup.model, out_dir, fmt=fmt, extra=extra)
+                partial_points.append(n_done)
+        except KeyboardInterrupt:
+            pass
+        except (BushframeError, OSError) as why:
+            err.print(f"could not write the partial results: {why}")
+    if n_done and partial_points and partial_points[-1] == n_done:
+        err.print(f"interrupted: {n_done} of {setup.n_rows} points had finished; kept in "
+                  f"{out_dir / f'stiffness.partial.{fmt}'} and {out_dir / 'run.partial.json'}; "
+                  f"complete results in {out_dir} (if any) are unchanged")
+    else:
+        _say_nothing_finished(out_dir)
+    raise typer.Exit(EXIT_INTERRUPT)
+
+
+def sweep_keeping_partials(setup: RunSetup, out_dir: Path, fmt: str, extra: dict, chunk_rows, quiet: bool,
+                            verbose: bool):
+    """The sweep, with its finished points in the partial files after every chunk and on an interrupt."""
+    from .output import write_partial  # noqa: PLC0415
+    from .sweep import SweepInterrupted  # noqa: PLC0415
+    from .sweep import run as run_sweep  # noqa: PLC0415
+
+    partial_points: list[int] = []
+
+    def on_chunk(partial):
+        write_partial(partial, setup.model, out_dir, fmt=fmt, extra=extra)
+        partial_points.append(int(len(partial.done_rows)))
+        if verbose:
+            err.print(f"  {len(partial.done_rows)}/{setup.n_rows} points done; partial results updated")
+
+    try:
+        with sigterm_as_interrupt(), ProgressBar(not quiet, setup.n_rows, f"{setup.model.name} {setup.method}") as bar:
+            return run_sweep(setup.model, setup.amplitudes_m, setup.frequencies_hz, setup.method, setup.settings,
+                             progress=bar, jobs=setup.n_jobs, chunk_rows=chunk_rows, memory_limit=setup.memory_limit,
+                             on_chunk=on_chunk)
+    except SweepInterrupted as exc:
+        _keep_partial_and_exit(exc.partial, setup, out_dir, fmt, extra, partial_points)
+    except KeyboardInterrupt:  # before the sweep had started solving
+        _say_nothing_finished(out_dir)
+        raise typer.Exit(EXIT_INTERRUPT) from None
+
+
+def write_complete_results(res, setup: RunSetup, out_dir: Path, fmt: str, extra: dict, no_plot: bool) -> dict:
+    """stiffness.csv/json, run.json and the plot, as one set (an interrupt waits for all of them)."""
+    from .output import write_results  # noqa: PLC0415
+
+    try:
+        with interrupts_deferred():
+            return write_results(res, setup.model, out_dir, data=setup.measured, plot=not no_plot, extra=extra,
+                                 fmt=fmt)
+    except KeyboardInterrupt:
+        err.print(f"interrupted; the sweep had finished and its complete results were written to {out_dir}")
+        raise typer.Exit(EXIT_INTERRUPT) from None
+
+
+def report_run(res, paths: dict, quiet: bool, verbose: bool) -> None:
+    """Points converged and files written, the warnings; exit 3 when some points did not converge."""
+    n_bad = int(np.sum(~res.converged))
+    if not quiet:
+        err.print(f"{len(res.K) - n_bad}/{len(res.K)} points converged in {res.elapsed_s:.2f} s; wrote "
+                  + ", ".join(str(p) for p in paths.values()))
+    _report_warnings(res, quiet, verbose)
+    if n_bad:
+        err.print(f"[yellow]warning:[/] {n_bad} point(s) did not converge: {escape('; '.join(res.reasons()))}",
+                  markup=True)
+        raise typer.Exit(EXIT_NOT_CONVERGED)
+
+
+def _warn_stability(model, amps, fr, settings) -> None:
+    """Say before a long run which points explicit RK4 cannot integrate well at this N_h."""
+    from .sweep import RK4_REFUSE_AMPLIFICATION, _rk4_stability, batch_grid  # noqa: PLC0415
+
+    try:
+        amp, freq = batch_grid(amps, fr)
+        asm = model.assembly()
+        prep = asm.prepare(model.parameters.evaluate(amp), len(amp))
+        with np.errstate(all="ignore"):
+            lh, am = _rk4_stability(asm, prep, 1.0 / (freq * int(settings.points_per_period)))
+    except (BushframeError, ArithmeticError, ValueError, np.linalg.LinAlgError):
+        return
+    from .sweep import RK4_ACCURACY_LIMIT  # noqa: PLC0415
+    coarse = (am > 1 + 1e-6) | (lh > RK4_ACCURACY_LIMIT)
+    if np.any(coarse):
+        worst = int(np.nanargmax(lh))
+        need = int(np.ceil(settings.points_per_period * lh[worst] / (0.9 * RK4_ACCURACY_LIMIT)))
+        refused = int(np.sum(am > RK4_REFUSE_AMPLIFICATION))
+        err.print(f"[yellow]warning:[/] {int(coarse.sum())} of {len(lh)} points have a time step too coarse for "
+                  f"the fastest mode of the linearised network at --points-per-period {settings.points_per_period} "
+                  f"(worst at {freq[worst]:g} Hz)"
+                  + (f"; {refused} of them will be reported as not converged" if refused else "")
+                  + f"; use --points-per-period {need} or more", markup=True)
+
+
+def _report_warnings(res, quiet: bool, verbose: bool) -> None:
+    """Summary of the per-point physical warnings on stderr (the details are in run.json)."""
+    if quiet:
+        return
+    for kind, n, example in res.warning_summary():
+        err.print(f"[yellow]warning:[/] {n} point(s) {escape(kind)}; e.g. {escape(example.split(':', 1)[1].strip())} "
+                  "(details per point in run.json)", markup=True)
+    if verbose:
+        w = res.diagnostics.get("warnings")
+        for i in res.done_rows:
+            for msg in (w[i] if w is not None else None) or ():
+                err.print(f"  {res.amplitude_pp_m[i] * 1e3:g} mm, {res.frequency_hz[i]:g} Hz: {escape(msg)}")
