@@ -11,12 +11,14 @@ nav:
       - Write an element plugin: tutorials/plugin.md
       - Fit a model to measurements: tutorials/fitting.md
   - Theory: theory.md
+  - Architecture: architecture.md
   - Command line: cli.md
   - Writing element plugins: plugins.md
   - Reference:
       - Model file: reference/model-file.md
       - Element catalogue: reference/elements.md
       - Command line options: reference/cli.md
+      - Solvers: reference/solvers.md
       - Python API: reference/api.md
 
 theme:

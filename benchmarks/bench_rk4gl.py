@@ -55,11 +55,11 @@ def _run(benchmark, fn, asm, prep, f, a, settings):
     benchmark.pedantic(once, rounds=1, iterations=1, warmup_rounds=0)
     r = out["r"]
     benchmark.extra_info.update(
-        rows=int(prep.B), steps=int(r.steps), row_steps=int(r.row_steps),
-        wall_seconds=out["t"], seconds=out["cpu"], ms_per_step=1e3 * out["cpu"] / max(r.steps, 1),
-        us_per_row_step=1e6 * out["cpu"] / max(r.row_steps, 1),
-        periods_max=int(r.periods.max()), periods_mean=float(r.periods.mean()),
-        converged=int(r.converged.sum()), engine=r.engine)
+        rows=int(prep.B), steps=int(r.stats["steps"]), row_steps=int(r.stats["row_steps"]),
+        wall_seconds=out["t"], seconds=out["cpu"], ms_per_step=1e3 * out["cpu"] / max(r.stats["steps"], 1),
+        us_per_row_step=1e6 * out["cpu"] / max(r.stats["row_steps"], 1),
+        periods_max=int(r.diagnostics["periods"].max()), periods_mean=float(r.diagnostics["periods"].mean()),
+        converged=int(r.converged.sum()), engine=r.stats["history_engine"])
     return r
 
 

@@ -62,10 +62,14 @@ def run(
     model_file: Path = typer.Argument(..., help="model file (YAML), e.g. model_defs/IV-1.yaml"),
     amplitudes: str = typer.Option("0.1,0.5,1.0,2.0", help="peak-to-peak amplitudes [mm], comma list"),
     freqs: str = typer.Option("1:50:1", help="frequencies [Hz]: start:stop:step (stop included) or comma list"),
-    method: Optional[str] = typer.Option(None, help="tf (linearised transfer function), rk4gl (time marching), "
-                                                     "hb (harmonic balance); default: tf for linear models, else rk4gl"),
+    method: Optional[str] = typer.Option(None, help="an installed solver (bushframe solvers): tf (linearised "
+                                                     "transfer function), rk4gl (time marching), hb (harmonic "
+                                                     "balance), ...; default: tf for linear models, else rk4gl"),
     set_: List[str] = typer.Option([], "--set", help="NAME=VALUE parameter override (SI number, or 'value unit' "
                                                      "with a unit that fits the parameter), repeatable"),
+    solver_setting: List[str] = typer.Option([], "--solver-setting",
+                                             help="NAME=VALUE setting of the solver (e.g. k_tol=1e-4 for hb; "
+                                                  "bushframe solvers lists them), repeatable"),
     out_dir: Path = typer.Option(Path("out"), "--out", help="output folder"),
     fmt: str = typer.Option("csv", "--format", help="stiffness table format: csv (stiffness.csv) or json "
                                                     "(stiffness.json, the same rows as objects)"),
@@ -107,8 +111,10 @@ def run(
 
     with guard(verbose):
         n_jobs = cli_run.check_run_options(fmt, method, jobs)
-        setup = cli_run.setup_run(model_file, amplitudes, freqs, method, set_, data, points_per_period, tolerance,
-                                  max_periods, history, n_jobs, chunk_rows, max_memory, quiet)
+        flags = {"--points-per-period": points_per_period, "--tolerance": tolerance, "--max-periods": max_periods,
+                 "--history": history}
+        setup = cli_run.setup_run(model_file, amplitudes, freqs, method, set_, data, flags, solver_setting,
+                                  n_jobs, chunk_rows, max_memory, quiet)
         cli_run.check_out_dir(out_dir)
         cli_run.announce_run(setup, model_file, quiet, verbose)
         extra = cli_run.run_record(setup, amplitudes, freqs, set_, fmt, chunk_rows, no_plot, data)
@@ -165,6 +171,48 @@ def elements(
 
 
 @app.command(epilog=EXIT_CODES_HELP)
+def solvers(
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="print only the solver names"),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="also print every setting with its default and range"),
+):
+    """List the installed steady-state solvers (the values of --method), their settings and where they come from.
+
+    Exits with 4 when a solver plugin fails to load (it is listed with its error).
+
+    \b
+    Examples:
+      bushframe solvers
+      bushframe solvers --verbose
+    """
+    from rich.table import Table  # noqa: PLC0415
+
+    from .registry import solvers as solver_registry  # noqa: PLC0415
+
+    status = 0
+    with guard(verbose):
+        loaded = solver_registry.load_all()
+        if quiet:
+            for name, cls in loaded.items():
+                out.print(name)
+                status = EXIT_PLUGIN if isinstance(cls, PluginError) else status
+            raise typer.Exit(status)
+        table = Table(title="bushframe solvers")
+        for col in ("method", "summary", "settings", "from"):
+            table.add_column(col)
+        for name, cls in loaded.items():
+            info = solver_registry.info(name)
+            if isinstance(cls, PluginError):
+                table.add_row(name, f"failed: {cls}", "", info.distribution)
+                status = EXIT_PLUGIN
+                continue
+            specs = cls.Settings.specs()
+            settings = ", ".join(f"{k}={d!r}" + (f" ({m.get('help', '')})" if verbose else "") for k, d, m in specs)
+            table.add_row(name, cls.summary, settings, f"{info.distribution} ({info.target})")
+        out.print(table)
+    raise typer.Exit(status)
+
+
+@app.command(epilog=EXIT_CODES_HELP)
 def validate(
     model_file: Path = typer.Argument(..., help="model file (YAML)"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing; only the exit code tells"),
@@ -189,14 +237,15 @@ def validate(
         prep = asm.prepare(m.parameters.evaluate(np.array([1e-3])), 1)
         y_rest = asm.rest_unknowns(prep)
         notes = []
-        if m.pressure_datum == "absolute" and asm.nh_all > 1:
-            from .sweep import VAPOUR_PRESSURE_PA  # noqa: PLC0415
-            P = asm.pressures(y_rest)[0]
-            low = [f"{n} ({P[asm.hcol[n]]:.4g} Pa)" for n in asm.hyd_free if P[asm.hcol[n]] < VAPOUR_PRESSURE_PA]
+        if m.pressure_datum == "absolute" and asm.layout.n_hyd_nodes > 1:
+            vapour = m.vapour_pressure_pa
+            P = asm.layout.pressures(y_rest)[0]
+            low = [f"{n} ({P[asm.layout.hyd_column[n]]:.4g} Pa)" for n in asm.layout.hyd_free
+                   if P[asm.layout.hyd_column[n]] < vapour]
             if low:
                 notes.append(f"pressure_datum is absolute but at rest {', '.join(low)} "
                              f"{'is' if len(low) == 1 else 'are'} below the vapour pressure "
-                             f"{VAPOUR_PRESSURE_PA / 1e3:g} kPa: every sweep point will warn of cavitation; "
+                             f"{vapour / 1e3:g} kPa: every sweep point will warn of cavitation; "
                              "give the chambers their rest pressure p0, or use pressure_datum: gauge")
         try:
             K = asm.stiffness(asm.prepare(m.parameters.evaluate(np.full(2, 1e-3)), 2),
@@ -212,7 +261,7 @@ def validate(
             err.print(f"[yellow]warning:[/] {escape(note)}", markup=True)
     if quiet:
         return
-    out.print(f"{model_file}: model {m.name} is valid; states {', '.join(asm.state_names) or '(none)'}; "
+    out.print(f"{model_file}: model {m.name} is valid; states {', '.join(asm.layout.state_names) or '(none)'}; "
               f"{'linear' if m.is_linear() else 'nonlinear'}, default method {m.default_method()}")
     if verbose:
         for name, p in m.parameters.items():

@@ -33,30 +33,19 @@ def parse_vary(text: str | None) -> list[str] | None:
 
 
 def _settings(model, method, points_per_period, tolerance, max_periods):
+    """The fitter's settings for ``method`` with the RK4/GL flags applied (refused for other solvers)."""
     from .errors import InputError  # noqa: PLC0415
     from .fit import default_settings  # noqa: PLC0415
 
     st = default_settings(model, method)
-    given = [n for n, v in (("--points-per-period", points_per_period), ("--tolerance", tolerance),
-                            ("--max-periods", max_periods)) if v is not None]
-    if method != "rk4gl":
-        if given:
-            raise InputError(f"{', '.join(given)} set RK4/GL time marching, but the method is {method}",
-                             file="command line", hint="add --method rk4gl or drop the option")
-        return st
-    if points_per_period is not None:
-        if points_per_period < 16:
-            raise InputError(f"--points-per-period {points_per_period}: at least 16", file="command line")
-        st.points_per_period = points_per_period
-    if tolerance is not None:
-        if not 0 < tolerance < 1:
-            raise InputError(f"--tolerance {tolerance}: must be in (0, 1)", file="command line")
-        st.tolerance = tolerance
-    if max_periods is not None:
-        if max_periods < 2:
-            raise InputError(f"--max-periods {max_periods}: at least 2", file="command line")
-        st.max_periods = max_periods
-    return st
+    flags = {"--points-per-period": points_per_period, "--tolerance": tolerance, "--max-periods": max_periods}
+    by_flag = {meta.get("flag"): name for name, _, meta in type(st).specs() if meta.get("flag")}
+    given = [f for f, v in flags.items() if v is not None]
+    missing = [f for f in given if f not in by_flag]
+    if missing:
+        raise InputError(f"{', '.join(missing)} do not apply to the method {method}", file="command line",
+                         hint="add --method rk4gl or drop the option")
+    return st.replace(**{by_flag[f]: flags[f] for f in given}).validate()
 
 
 @dataclass

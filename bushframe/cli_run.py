@@ -19,35 +19,75 @@ from rich.markup import escape
 from .cli_support import (EXIT_INTERRUPT, EXIT_NOT_CONVERGED, ProgressBar, err, interrupts_deferred,
                           parse_amplitudes, parse_freqs, parse_size, sigterm_as_interrupt)
 from .errors import BushframeError, InputError
-from .schema import SolverModel
 
 __all__ = ["RunSetup", "check_run_options", "setup_run", "check_out_dir", "announce_run", "run_record",
            "sweep_keeping_partials", "write_complete_results", "report_run"]
 
 
-def _solver_settings(model, meth, points_per_period, max_periods, tolerance, history, quiet):
-    """Solver settings of ``meth``: for rk4gl the options given, else the model file's ``solver`` values."""
-    from .solvers.rk4gl import RK4GLSettings  # noqa: PLC0415
-    from .sweep import check_settings, default_settings  # noqa: PLC0415
+def _solver_settings(model, meth, flags: dict, assignments: list[str], quiet: bool):
+    """Settings of solver ``meth``: the model file's, then ``--solver-setting`` assignments, then the flags.
 
-    given = {"--points-per-period": points_per_period, "--max-periods": max_periods,
-             "--tolerance": tolerance, "--history": history}
-    if meth != "rk4gl":
-        ignored = [k for k, v in given.items() if v is not None]
-        if ignored and not quiet:
-            err.print(f"[yellow]note:[/] {', '.join(ignored)} only apply to --method rk4gl; ignored for {meth}",
-                      markup=True)
-        return default_settings(model, meth) if meth == "hb" else None
-    file_options = model.solver_options
-    default_n_h = SolverModel.model_fields["points_per_period"].default
-    st = RK4GLSettings(
-        points_per_period=(points_per_period if points_per_period is not None
-                           else file_options.get("points_per_period", default_n_h)),
-        max_periods=max_periods if max_periods is not None else file_options.get("max_periods", 400),
-        tolerance=tolerance if tolerance is not None else file_options.get("tolerance", 1e-3),
-        history=history if history is not None else file_options.get("history"))
-    check_settings("rk4gl", st)
-    return st
+    ``flags`` maps CLI flags (``--points-per-period``, ...) to their values
+    (None when not given); a flag applies to every solver that declares it
+    on one of its settings (:func:`bushframe.solvers.base.setting`), the
+    others say it is ignored.
+    """
+    from .sweep import solver_for  # noqa: PLC0415
+
+    solver = solver_for(model, meth)
+    by_flag = {meta.get("flag"): name for name, _, meta in solver.Settings.specs() if meta.get("flag")}
+    changes = _assignments(solver.Settings, assignments)
+    ignored = []
+    for flag, value in flags.items():
+        if value is None:
+            continue
+        if flag in by_flag:
+            changes[by_flag[flag]] = value
+        else:
+            ignored.append(flag)
+    if ignored and not quiet:
+        err.print(f"[yellow]note:[/] {', '.join(ignored)} only apply to --method {_solvers_with(ignored)}; "
+                  f"ignored for {meth}", markup=True)
+    return solver.settings.replace(**changes).validate()
+
+
+def _solvers_with(flags: list[str]) -> str:
+    """The installed solvers that declare one of the CLI ``flags`` on their settings, as ``a, b``."""
+    from .errors import PluginError  # noqa: PLC0415
+    from .registry import solvers  # noqa: PLC0415
+    from .solvers import available  # noqa: PLC0415
+
+    loaded = solvers.load_all()
+    names = [name for name in available() if not isinstance(loaded[name], PluginError)
+             and any(m.get("flag") in flags for _, _, m in loaded[name].Settings.specs())]
+    return ", ".join(names) or "(none installed)"
+
+
+def _assignments(settings_type, assignments: list[str]) -> dict:
+    """``--solver-setting NAME=VALUE`` as a mapping, values parsed as YAML scalars, names checked."""
+    import yaml  # noqa: PLC0415
+
+    from .yamlio import did_you_mean  # noqa: PLC0415
+
+    names = [n for n, _, _ in settings_type.specs()]
+    out = {}
+    for text in assignments:
+        key, sep, raw = text.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise InputError(f"--solver-setting {text!r}: expected NAME=VALUE", file="command line",
+                             hint=f"settings of this solver: {', '.join(names)}")
+        if key not in names:
+            sugg = did_you_mean(key, names)
+            raise InputError(f"--solver-setting: unknown setting {key!r}", file="command line",
+                             hint=f"settings of this solver: {', '.join(names)}"
+                                  + (f"; did you mean {sugg!r}?" if sugg else ""))
+        try:
+            out[key] = yaml.safe_load(raw) if raw.strip() else None
+        except yaml.YAMLError:
+            raise InputError(f"--solver-setting {text!r}: the value is not a number, word or true/false",
+                             file="command line") from None
+    return out
 
 
 def check_out_dir(out_dir: Path) -> None:
@@ -113,24 +153,27 @@ class RunSetup:
 def check_run_options(fmt: str, method: str | None, jobs: int) -> int:
     """Refuse an unknown --format or --method and a negative --jobs; the number of worker processes."""
     from .output import FORMATS  # noqa: PLC0415
-    from .sweep import METHODS  # noqa: PLC0415
+    from .solvers import available  # noqa: PLC0415
+    from .yamlio import did_you_mean  # noqa: PLC0415
 
     if fmt not in FORMATS:
         raise InputError(f"--format {fmt!r} is unknown", file="command line", hint="choose csv or json")
-    if method is not None and method not in METHODS:
+    if method is not None and method not in available():
+        sugg = did_you_mean(method, available())
         raise InputError(f"--method {method!r} is unknown", file="command line",
-                         hint=f"choose one of {', '.join(METHODS)}")
+                         hint=f"choose one of {', '.join(available())} (bushframe solvers lists them)"
+                              + (f"; did you mean {sugg!r}?" if sugg else ""))
     if jobs < 0:
         raise InputError(f"--jobs {jobs}: must be 0 (one per core) or more", file="command line")
     return jobs or (os.cpu_count() or 1)
 
 
-def setup_run(model_file, amplitudes, freqs, method, set_, data, points_per_period, tolerance, max_periods,
-               history, n_jobs, chunk_rows, max_memory, quiet) -> RunSetup:
+def setup_run(model_file, amplitudes, freqs, method, set_, data, flags: dict, solver_settings: list[str],
+              n_jobs, chunk_rows, max_memory, quiet) -> RunSetup:
     """Model, grid, data, method, solver settings and chunk plan of ``bushframe run``, all checked."""
     from .data import load_measured  # noqa: PLC0415
     from .model import load_model, parse_assignment_text  # noqa: PLC0415
-    from .sweep import _check_grid, plan_chunks  # noqa: PLC0415
+    from .sweep import check_grid, plan_chunks  # noqa: PLC0415
 
     overrides = dict(parse_assignment_text(s) for s in set_)
     model = load_model(model_file, overrides)
@@ -138,9 +181,9 @@ def setup_run(model_file, amplitudes, freqs, method, set_, data, points_per_peri
     fr = parse_freqs(freqs)
     measured = load_measured(data) if data else None
     meth = method or model.default_method()
-    settings = _solver_settings(model, meth, points_per_period, max_periods, tolerance, history, quiet)
+    settings = _solver_settings(model, meth, flags, solver_settings, quiet)
     limit = parse_size(max_memory) if max_memory is not None else None
-    _check_grid(amps, fr)
+    check_grid(amps, fr)
     plan = plan_chunks(model, len(amps) * len(fr), meth, settings, jobs=n_jobs, chunk_rows=chunk_rows,
                        memory_limit=limit)
     return RunSetup(model, amps, fr, measured, meth, settings, limit, n_jobs, plan)
@@ -158,8 +201,12 @@ def announce_run(setup: RunSetup, model_file, quiet: bool, verbose: bool) -> Non
             err.print(f"settings: {setup.settings}")
         err.print(f"chunks: {len(plan.chunks)} ({plan.reason}); memory estimate "
                   f"{_format_bytes(plan.peak_bytes)} of {_format_bytes(plan.limit_bytes)} allowed")
-    if setup.method == "rk4gl" and not quiet:
-        _warn_stability(setup.model, setup.amplitudes_m, setup.frequencies_hz, setup.settings)
+    if not quiet:
+        from .sweep import solver_for  # noqa: PLC0415
+
+        for text in solver_for(setup.model, setup.method, setup.settings).advise(
+                setup.model, setup.amplitudes_m, setup.frequencies_hz):
+            err.print(f"[yellow]warning:[/] {escape(text)}", markup=True)
 
 
 def run_record(setup: RunSetup, amplitudes, freqs, set_, fmt, chunk_rows, no_plot, data) -> dict:
@@ -255,31 +302,6 @@ def report_run(res, paths: dict, quiet: bool, verbose: bool) -> None:
         err.print(f"[yellow]warning:[/] {n_bad} point(s) did not converge: {escape('; '.join(res.reasons()))}",
                   markup=True)
         raise typer.Exit(EXIT_NOT_CONVERGED)
-
-
-def _warn_stability(model, amps, fr, settings) -> None:
-    """Say before a long run which points explicit RK4 cannot integrate well at this N_h."""
-    from .sweep import RK4_REFUSE_AMPLIFICATION, _rk4_stability, batch_grid  # noqa: PLC0415
-
-    try:
-        amp, freq = batch_grid(amps, fr)
-        asm = model.assembly()
-        prep = asm.prepare(model.parameters.evaluate(amp), len(amp))
-        with np.errstate(all="ignore"):
-            lh, am = _rk4_stability(asm, prep, 1.0 / (freq * int(settings.points_per_period)))
-    except (BushframeError, ArithmeticError, ValueError, np.linalg.LinAlgError):
-        return
-    from .sweep import RK4_ACCURACY_LIMIT  # noqa: PLC0415
-    coarse = (am > 1 + 1e-6) | (lh > RK4_ACCURACY_LIMIT)
-    if np.any(coarse):
-        worst = int(np.nanargmax(lh))
-        need = int(np.ceil(settings.points_per_period * lh[worst] / (0.9 * RK4_ACCURACY_LIMIT)))
-        refused = int(np.sum(am > RK4_REFUSE_AMPLIFICATION))
-        err.print(f"[yellow]warning:[/] {int(coarse.sum())} of {len(lh)} points have a time step too coarse for "
-                  f"the fastest mode of the linearised network at --points-per-period {settings.points_per_period} "
-                  f"(worst at {freq[worst]:g} Hz)"
-                  + (f"; {refused} of them will be reported as not converged" if refused else "")
-                  + f"; use --points-per-period {need} or more", markup=True)
 
 
 def _report_warnings(res, quiet: bool, verbose: bool) -> None:

@@ -39,6 +39,22 @@ Roles
     ``v`` of the mechanical port pushes the flow ``A v`` out of ``h_b`` into
     ``h_a``, and the port needs the force ``A (p_a - p_b)``.
 
+Optional hooks
+--------------
+Every optional hook is declared on the base classes with a working default;
+a plugin overrides it when it can do better:
+
+* :meth:`MechanicalElement.partials`, :meth:`ResistanceElement.dpressure_drop`,
+  :meth:`InertanceElement.flow_partials`: exact derivatives (default: central
+  differences of the law);
+* :meth:`MechanicalElement.uses_velocity`: whether the force depends on the
+  velocity for these parameter values (default: ``"v" in depends_on``);
+* :meth:`Element.diagnose`: per-row diagnostics and warnings from the
+  element's signals over the converged period (default: none), for example
+  the friction element's "never slides" check;
+* :attr:`Element.group_key`: elements of one class with equal keys are
+  evaluated in one stacked call (default ``None``: all of the class together).
+
 The contract is versioned by :data:`CONTRACT_VERSION`; a plugin states the
 version it was written for in ``contract_version``.
 """
@@ -58,6 +74,8 @@ __all__ = [
     "InertanceElement",
     "ComplianceElement",
     "TransformerElement",
+    "ElementDiagnosis",
+    "SIGNALS",
     "ROLES",
 ]
 
@@ -115,6 +133,35 @@ class ParamSpec:
         return bad
 
 
+#: Signals an element receives in :meth:`Element.diagnose`, by role: name -> what it is [unit].
+SIGNALS = {
+    "mechanical": {"u": "relative displacement [m]", "v": "relative velocity [m/s]", "F": "force [N]"},
+    "resistance": {"q": "flow from a to b [m^3/s]", "dp": "pressure difference p_a - p_b [Pa]"},
+    "inertance": {"q": "flow from a to b [m^3/s]", "dp": "pressure difference p_a - p_b [Pa]"},
+    "compliance": {"q": "flow into the element [m^3/s]", "dp": "pressure difference p_a - p_b [Pa]"},
+    "transformer": {"v": "relative velocity of the mechanical port [m/s]",
+                    "dp": "pressure difference of the hydraulic port [Pa]"},
+}
+
+
+@dataclass
+class ElementDiagnosis:
+    """What :meth:`Element.diagnose` found, per row of the batch.
+
+    Attributes
+    ----------
+    values : dict of str to ndarray (B,)
+        Named per-row numbers (run.json ``diagnostics[<key>][<element name>]``),
+        NaN where they do not apply.
+    warnings : object ndarray (B,)
+        Per row ``''`` or one warning ``"kind: details"`` (the kind before the
+        colon groups warnings in summaries).
+    """
+
+    values: dict
+    warnings: np.ndarray
+
+
 def _fd_step(x: np.ndarray) -> np.ndarray:
     return 1e-6 * np.maximum(np.abs(x), 1e-9) + 1e-12
 
@@ -147,6 +194,8 @@ class Element:
     summary: ClassVar[str] = ""
     #: The time-domain law in LaTeX, for the catalogue.
     law: ClassVar[str] = ""
+    #: Elements of one class with equal ``group_key`` are evaluated in one stacked call.
+    group_key: ClassVar[object] = None
 
     def __init__(self, name: str):
         self.name = name
@@ -174,6 +223,24 @@ class Element:
             One message per problem (empty when the parameters are valid).
         """
         return []
+
+    def diagnose(self, p: Params, signals: Mapping[str, np.ndarray]) -> "ElementDiagnosis | None":
+        """Diagnostics of the converged periodic state (optional hook; default: none).
+
+        Parameters
+        ----------
+        p : mapping of str to ndarray
+            Parameter values in SI, shape ``(B,)`` each.
+        signals : mapping of str to ndarray
+            The element's signals over one period, shape ``(B, N)`` each
+            (the names of :data:`SIGNALS` for its role), at the solver's own
+            instants of the converged solution.
+
+        Returns
+        -------
+        ElementDiagnosis or None
+        """
+        return None
 
     def __repr__(self) -> str:  # pragma: no cover - debugging aid
         return f"<{type(self).__name__} {self.name!r} ({self.type_name})>"
@@ -303,6 +370,15 @@ class InertanceElement(Element):
     def flow_derivative(self, p: Params, dp, q):
         """``dq/dt`` [m^3/s^2] given the pressure difference ``dp`` [Pa] and flow ``q``."""
         raise NotImplementedError
+
+    def flow_partials(self, p: Params, dp, q):
+        """``(d qdot / d dp, d qdot / d q)`` of :meth:`flow_derivative` (default: central differences)."""
+        dp = np.asarray(dp, dtype=float)
+        q = np.asarray(q, dtype=float)
+        h_dp, h_q = _fd_step(dp), _fd_step(q)
+        d_dp = (self.flow_derivative(p, dp + h_dp, q) - self.flow_derivative(p, dp - h_dp, q)) / (2 * h_dp)
+        d_q = (self.flow_derivative(p, dp, q + h_q) - self.flow_derivative(p, dp, q - h_q)) / (2 * h_q)
+        return d_dp, d_q
 
     def impedance(self, p: Params, s):
         """Small-signal impedance ``dP/Q`` [Pa s/m^3]."""

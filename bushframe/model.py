@@ -15,7 +15,11 @@ from .schema import check_parameter_bounds, load_network
 from .units import parse_quantity, split_quantity
 from .yamlio import did_you_mean
 
-__all__ = ["Model", "load_model", "parse_assignment", "parse_assignment_text"]
+__all__ = ["Model", "load_model", "parse_assignment", "parse_assignment_text", "DEFAULT_VAPOUR_PRESSURE_PA"]
+
+#: Vapour pressure of the working fluid when the model file gives none [Pa]
+#: (water-glycol at room temperature, about 2.3 kPa): the cavitation warning threshold.
+DEFAULT_VAPOUR_PRESSURE_PA = 2.3e3
 
 
 @dataclass
@@ -57,6 +61,16 @@ class Model:
     def pressure_datum(self) -> str:
         """``absolute`` or ``gauge``: what the node pressures mean (cavitation check for absolute)."""
         return self.network.options.get("pressure_datum", "gauge")
+
+    @property
+    def vapour_pressure_pa(self) -> float:
+        """The fluid's vapour pressure [Pa]: the model file's ``vapour_pressure``, else 2.3 kPa.
+
+        Absolute-pressure models warn where a chamber pressure falls below it
+        (cavitation is not modelled).
+        """
+        v = self.network.options.get("vapour_pressure_pa")
+        return DEFAULT_VAPOUR_PRESSURE_PA if v is None else float(v)
 
     def is_linear(self) -> bool:
         """Whether every element's time law is linear (then ``tf`` is exact)."""
@@ -159,7 +173,7 @@ class Model:
             default 1 mm and the table amplitudes.
         """
         asm = self.assembly()
-        if asm.n_states == 0:
+        if asm.layout.n_states == 0:
             return
         amps = amplitudes_m
         if amps is None:
@@ -171,7 +185,7 @@ class Model:
             z = asm.rest_state(prep)
             y = asm.rest_unknowns(prep)
             zero = np.zeros(len(amps))
-            d = {i: zero for i in asm.frac}
+            d = {i: zero for i in asm.layout.frac}
             with np.errstate(all="ignore"):
                 dz0 = asm.derivatives(prep, z, y, zero, zero, d)
                 # reference rates: the same derivatives after a 1 mm step of the excitation
@@ -186,14 +200,14 @@ class Model:
         if not np.any(bad):
             return
         k = int(np.flatnonzero(np.any(bad, axis=0))[0])
-        name = asm.state_names[k] if k < len(asm.state_names) else f"state {k}"
-        P = asm.pressures(y)
+        name = asm.layout.state_names[k] if k < len(asm.layout.state_names) else f"state {k}"
+        P = asm.layout.pressures(y)
         detail = ""
         els = self.network.elements
-        for j, i in enumerate(asm.ine):
-            if asm.zq[j] == k:
+        for j, i in enumerate(asm.layout.ine):
+            if asm.layout.z_ine_flow[j] == k:
                 a, b = els[i].ports["between"]
-                pa, pb = P[0, asm.hcol[a]], P[0, asm.hcol[b]]
+                pa, pb = P[0, asm.layout.hyd_column[a]], P[0, asm.layout.hyd_column[b]]
                 detail = (f": at rest node {a!r} is at {pa:.6g} Pa and node {b!r} at {pb:.6g} Pa, so the flow "
                           f"through {els[i].name!r} accelerates")
         el_path = ()

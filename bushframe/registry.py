@@ -1,12 +1,13 @@
-"""Element discovery through the ``bushframe.elements`` entry-point group.
+"""Plugin discovery through entry-point groups: ``bushframe.elements`` and ``bushframe.solvers``.
 
-Built-in elements and third-party ones are found the same way: each
-distribution lists ``type_name = "module:Class"`` under
-``[project.entry-points."bushframe.elements"]``. Entry points are read
-lazily; a plugin is imported the first time its type is asked for. A plugin
-that fails to import, or that was written for another contract version, gets
-a :class:`~bushframe.errors.PluginError` naming it, and never affects the
-other elements.
+Built-in plugins and third-party ones are found the same way: each
+distribution lists ``name = "module:Class"`` under
+``[project.entry-points."bushframe.elements"]`` (element types) or
+``[project.entry-points."bushframe.solvers"]`` (steady-state solvers).
+Entry points are read lazily; a plugin is imported the first time its name
+is asked for. A plugin that fails to import, or that was written for another
+contract version, gets a :class:`~bushframe.errors.PluginError` naming it,
+and never affects the others.
 """
 from __future__ import annotations
 
@@ -16,15 +17,18 @@ from dataclasses import dataclass
 from .element import CONTRACT_VERSION, ROLES, Element
 from .errors import PluginError
 
-__all__ = ["GROUP", "ElementInfo", "Registry", "registry", "get_element_class", "available"]
+__all__ = ["GROUP", "SOLVER_GROUP", "ElementInfo", "Registry", "registry", "solvers", "get_element_class",
+           "get_solver_class", "available"]
 
 #: The entry-point group every element plugin registers in.
 GROUP = "bushframe.elements"
+#: The entry-point group every steady-state solver registers in.
+SOLVER_GROUP = "bushframe.solvers"
 
 
 @dataclass
 class ElementInfo:
-    """What the registry knows of one element type before importing it."""
+    """What a registry knows of one plugin (element type or solver) before importing it."""
 
     name: str
     target: str  #: ``module:Class``
@@ -35,21 +39,35 @@ class ElementInfo:
 
 
 class Registry:
-    """Lazy map of element type names to plugin classes."""
+    """Lazy map of plugin names to plugin classes, read from one entry-point group.
 
-    def __init__(self) -> None:
+    Parameters
+    ----------
+    group : str
+        The entry-point group.
+    kind : str
+        What the plugins are, for messages (``element type``, ``solver``).
+    check : callable
+        ``check(obj, name, origin)`` raising PluginError when a loaded object breaks the contract.
+    """
+
+    def __init__(self, group: str = GROUP, kind: str = "element type", check=None) -> None:
+        self.group = group
+        self.kind = kind
+        self.plugin = "element plugin" if group == GROUP else f"{kind} plugin"
+        self._check = check or _check_class
         self._infos: dict[str, ElementInfo] | None = None
 
     def _scan(self) -> dict[str, ElementInfo]:
         if self._infos is None:
             infos: dict[str, ElementInfo] = {}
-            for ep in md.entry_points(group=GROUP):
+            for ep in md.entry_points(group=self.group):
                 dist = getattr(ep, "dist", None)
                 dist_name = dist.metadata["Name"] if dist is not None else "?"
                 if ep.name in infos and infos[ep.name].target != ep.value:
                     prev = infos[ep.name]
                     infos[ep.name].error = (
-                        f"element type {ep.name!r} is registered twice: by {prev.distribution} "
+                        f"{self.kind} {ep.name!r} is registered twice: by {prev.distribution} "
                         f"({prev.target}) and by {dist_name} ({ep.value}); uninstall one")
                     continue
                 infos[ep.name] = ElementInfo(ep.name, ep.value, dist_name, ep)
@@ -62,27 +80,27 @@ class Registry:
 
     def add(self, cls: type[Element], *, origin: str = "runtime") -> None:
         """Register a class directly (tests and notebooks; model files cannot do this)."""
-        _check_class(cls, cls.type_name, origin)
-        self._scan()[cls.type_name] = ElementInfo(cls.type_name, f"{cls.__module__}:{cls.__qualname__}",
-                                                  origin, None, cls)
+        name = getattr(cls, "type_name", None) or getattr(cls, "name", "")
+        self._check(cls, name, origin)
+        self._scan()[name] = ElementInfo(name, f"{cls.__module__}:{cls.__qualname__}", origin, None, cls)
 
     def remove(self, name: str) -> None:
         """Unregister a type added with :meth:`add`."""
         self._scan().pop(name, None)
 
     def names(self) -> list[str]:
-        """Sorted names of all registered element types (imports nothing)."""
+        """Sorted names of all registered plugins (imports nothing)."""
         return sorted(self._scan())
 
     def info(self, name: str) -> ElementInfo:
-        """What is known of element type ``name`` (its entry point, distribution, load error)."""
+        """What is known of plugin ``name`` (its entry point, distribution, load error)."""
         infos = self._scan()
         if name not in infos:
             raise KeyError(name)
         return infos[name]
 
     def get(self, name: str) -> type[Element]:
-        """The element class registered as ``name``.
+        """The class registered as ``name``.
 
         Raises
         ------
@@ -93,17 +111,17 @@ class Registry:
         """
         infos = self._scan()
         if name not in infos:
-            raise KeyError(f"unknown element type {name!r}; installed types: {', '.join(sorted(infos))}")
+            raise KeyError(f"unknown {self.kind} {name!r}; installed: {', '.join(sorted(infos))}")
         info = infos[name]
         if info.cls is None and info.error is None:
             try:
                 obj = info.entry_point.load()
             except Exception as exc:  # any import failure of a plugin is contained
-                info.error = (f"element plugin {name!r} ({info.target}, from {info.distribution}) "
+                info.error = (f"{self.plugin} {name!r} ({info.target}, from {info.distribution}) "
                               f"failed to import: {type(exc).__name__}: {exc}")
             else:
                 try:
-                    _check_class(obj, name, info.distribution)
+                    self._check(obj, name, info.distribution)
                     info.cls = obj
                 except PluginError as exc:
                     info.error = str(exc)
@@ -111,7 +129,7 @@ class Registry:
             raise PluginError(info.error)
         return info.cls
 
-    def load_all(self) -> dict[str, type[Element] | PluginError]:
+    def load_all(self) -> dict[str, type | PluginError]:
         """Import every plugin; map each name to its class or to its error."""
         out: dict[str, type[Element] | PluginError] = {}
         for name in self.names():
@@ -144,13 +162,36 @@ def _check_class(obj, name: str, origin: str) -> None:
                           f"is not among its parameters")
 
 
-#: The process-wide registry.
-registry = Registry()
+def _check_solver_class(obj, name: str, origin: str) -> None:
+    from .solvers.base import Solver, SolverSettings  # noqa: PLC0415
+
+    if not (isinstance(obj, type) and issubclass(obj, Solver)):
+        raise PluginError(f"solver plugin {name!r} from {origin} is not a bushframe Solver subclass "
+                          "(bushframe.solvers.base.Solver)")
+    if getattr(obj, "contract_version", None) != 1:
+        raise PluginError(f"solver plugin {name!r} from {origin} was written for solver contract version "
+                          f"{getattr(obj, 'contract_version', None)}, this bushframe implements version 1")
+    if obj.name != name:
+        raise PluginError(f"solver plugin registered as {name!r} from {origin} declares name {obj.name!r}; "
+                          "they must match")
+    if not (isinstance(obj.Settings, type) and issubclass(obj.Settings, SolverSettings)):
+        raise PluginError(f"solver plugin {name!r} from {origin}: Settings must be a SolverSettings dataclass")
+
+
+#: The process-wide element registry.
+registry = Registry(GROUP, "element type", _check_class)
+#: The process-wide solver registry.
+solvers = Registry(SOLVER_GROUP, "solver", _check_solver_class)
 
 
 def get_element_class(name: str) -> type[Element]:
     """Shortcut for ``registry.get(name)``."""
     return registry.get(name)
+
+
+def get_solver_class(name: str) -> type:
+    """Shortcut for ``solvers.get(name)``."""
+    return solvers.get(name)
 
 
 def available() -> list[str]:

@@ -6,6 +6,7 @@ A model file has these top-level keys::
     name: IV-1                   # model name (required)
     description: ...             # free text
     pressure_datum: absolute     # absolute | gauge: what node pressures mean
+    vapour_pressure: 2.3 kPa     # cavitation warning threshold (absolute datum)
     parameters:                  # named values, referred to by the network
       k_r: 1000 N/mm             # a quantity: number (SI) or "number unit"
       eta_r: {value: 8.0e4, unit: N*s^a/m, min: 0, vary: true}
@@ -15,9 +16,12 @@ A model file has these top-level keys::
     network:                     # typed elements between named nodes
       - {name: rubber_spring, type: spring, between: [sleeve, ground], k: k_r}
     excitation: {node: sleeve}   # the driven mechanical node
-    solver: {method: auto, points_per_period: 256}
+    solver: {method: auto, points_per_period: 256, hb: {k_tol: 1.0e-4}}
 
-Every error names the file, the line and what is allowed.
+``solver:`` names the default method (``auto`` or any installed solver),
+the RK4/GL settings as top-level keys (format version 1), and a mapping of
+settings per solver under the solver's name. Every error names the file,
+the line and what is allowed.
 """
 from __future__ import annotations
 
@@ -60,11 +64,15 @@ class ParameterModel(BaseModel):
 
 
 class SolverModel(BaseModel):
-    """Solver defaults for this model (CLI flags override them)."""
+    """Solver defaults for this model (CLI flags override them).
 
-    model_config = ConfigDict(extra="forbid")
-    method: Literal["auto", "tf", "rk4gl", "hb"] = Field(
-        "auto", description="auto: tf when every element is linear, else rk4gl")
+    Keys beyond the ones below must be installed solver names, each with a
+    mapping of that solver's settings (checked against its settings type).
+    """
+
+    model_config = ConfigDict(extra="allow")
+    method: str = Field(
+        "auto", description="auto (tf when every element is linear, else rk4gl) or any installed solver")
     points_per_period: int = Field(512, ge=16, le=1 << 16, description="RK4/GL steps per period N_h")
     max_periods: int = Field(400, ge=2, le=100000, description="RK4/GL periods before giving up")
     tolerance: float = Field(1e-3, gt=0, lt=1, description="steady state: RMS change between periods / peak-to-peak F_T")
@@ -85,6 +93,8 @@ class ModelFile(BaseModel):
     description: str = Field("", description="free text")
     pressure_datum: Literal["absolute", "gauge"] = Field(
         "gauge", description="absolute: node pressures are absolute (cubic laws); gauge: dynamic pressures")
+    vapour_pressure: Quantity | None = Field(
+        None, description="vapour pressure of the fluid, the threshold of the cavitation warning (default 2.3 kPa)")
     parameters: dict[str, Quantity | ParameterModel] = Field(default_factory=dict)
     network: list[dict[str, Any]] = Field(..., min_length=1, description="elements")
     excitation: ExcitationModel
@@ -305,12 +315,59 @@ def network_from_data(data: dict, loc: Locator) -> Network:
                 bindings[spec.name] = _qty(val, None, loc, pp, expected=spec.unit if isinstance(val, str) else None)
         elements.append(ElementInstance(ename, cls(ename), ports, bindings, path))
     net = Network(mf.name, elements, pars, mf.excitation.node, mf.description,
-                  {"pressure_datum": mf.pressure_datum, "solver": mf.solver.model_dump()},
+                  {"pressure_datum": mf.pressure_datum, "solver": _solver_options(mf.solver, loc),
+                   "vapour_pressure_pa": _vapour_pressure(mf.vapour_pressure, loc)},
                   loc.file, loc.error)
     net.node_domains()
     net.validate()
     check_parameter_bounds(net)
     return net
+
+
+def _vapour_pressure(value, loc: Locator) -> float | None:
+    """The model file's ``vapour_pressure`` in Pa (None when not given)."""
+    if value is None:
+        return None
+    v = _qty(value, None, loc, ("vapour_pressure",), expected="Pa")
+    if not (np.isfinite(v) and v >= 0):
+        raise loc.error(("vapour_pressure",), f"vapour_pressure must be a finite pressure >= 0, got {value!r}",
+                        "give it as a pressure, e.g. 'vapour_pressure: 2.3 kPa'")
+    return v
+
+
+def _solver_options(solver: SolverModel, loc: Locator) -> dict:
+    """The ``solver:`` section as plain data; the method and per-solver settings checked.
+
+    Per-solver mappings are validated by that solver's settings type, so an
+    unknown or out-of-range setting is an error at its line.
+    """
+    from .registry import solvers  # noqa: PLC0415
+    from .solvers import available  # noqa: PLC0415
+
+    known = available()
+    opts = solver.model_dump()
+    if opts["method"] != "auto" and opts["method"] not in known:
+        sugg = did_you_mean(str(opts["method"]), known)
+        raise loc.error(("solver", "method"), f"unknown solver method {opts['method']!r}",
+                        f"choose auto or one of the installed solvers: {', '.join(known)}"
+                        + (f"; did you mean {sugg!r}?" if sugg else ""))
+    for key, value in (solver.model_extra or {}).items():
+        if key not in known:
+            sugg = did_you_mean(str(key), known + list(SolverModel.model_fields))
+            raise loc.error(("solver", key), f"unknown key {key!r} in solver:",
+                            f"allowed keys here: {', '.join(SolverModel.model_fields)} or an installed solver's "
+                            f"name with its settings ({', '.join(known)})" + (f"; did you mean {sugg!r}?" if sugg else ""))
+        if not isinstance(value, dict):
+            raise loc.error(("solver", key), f"solver: {key}: must be a mapping of {key} settings, got {value!r}",
+                            f"e.g. 'solver: {{{key}: {{...}}}}'")
+        try:
+            cls = solvers.get(key)
+        except PluginError as exc:
+            raise PluginError(str(loc.error(("solver", key), str(exc)))) from None
+        cls.Settings.from_mapping(value, origin=loc.file,
+                                  locate=lambda k, msg, hint, key=key: loc.error(("solver", key) + ((k,) if k else ()),
+                                                                                 msg, hint))
+    return opts
 
 
 def check_parameter_bounds(net: Network, origin: str | None = None) -> None:

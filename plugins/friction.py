@@ -3,9 +3,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from bushframe.element import MechanicalElement, ParamSpec
+from bushframe.element import ElementDiagnosis, MechanicalElement, ParamSpec
 
-__all__ = ["TanhFriction"]
+__all__ = ["TanhFriction", "SLIDE_THRESHOLD"]
+
+#: ``|sigma v|`` below which tanh friction stays in its viscous (pre-sliding) range [-].
+SLIDE_THRESHOLD = 1.0
 
 
 class TanhFriction(MechanicalElement):
@@ -31,3 +34,16 @@ class TanhFriction(MechanicalElement):
 
     def impedance(self, p, s):
         return p["mu"] * p["sigma"] * np.asarray(s, dtype=complex)
+
+    def diagnose(self, p, signals):
+        """``friction_max_sigma_v``: the largest ``|sigma v|`` over the period (NaN where ``mu = 0``),
+        and a warning where it stays below 1: the friction never slides and acts as a viscous
+        damper ``mu sigma``."""
+        mu = np.asarray(p["mu"], dtype=float)
+        sv = np.max(np.abs(np.asarray(p["sigma"], dtype=float)[:, None] * signals["v"]), axis=1)
+        sv = np.where(mu > 0, sv, np.nan)
+        warnings = np.full(sv.shape, "", dtype=object)
+        for i in np.flatnonzero(sv < SLIDE_THRESHOLD):
+            warnings[i] = (f"friction never slides: element {self.name!r} keeps |sigma v| <= {sv[i]:.3g} < 1 "
+                           "over the period (it acts as a viscous damper mu*sigma)")
+        return ElementDiagnosis({"friction_max_sigma_v": sv}, warnings)

@@ -11,7 +11,10 @@ Generated pages (do not edit them by hand; edit the source and re-run):
   the element contract (port keys) and the built-in elements' parameters;
 * ``docs/reference/elements.md`` from the built-in element plugins' metadata
   (``summary``, ``law``, ``ParamSpec``, role, ports) and docstrings;
-* ``docs/reference/cli.md`` from the ``bushframe`` command line (typer app).
+* ``docs/reference/cli.md`` from the ``bushframe`` command line (typer app);
+* ``docs/reference/solvers.md`` from the solvers registered in the
+  ``bushframe.solvers`` entry-point group (summary, capabilities, settings
+  with their ranges, per-row diagnostics).
 
 ``tests/test_docs.py`` checks that the committed pages equal a fresh
 generation, so they cannot drift from the code.
@@ -51,6 +54,7 @@ UNITS: dict[str, str] = {
     "ModelFile.name": "-",
     "ModelFile.description": "-",
     "ModelFile.pressure_datum": "-",
+    "ModelFile.vapour_pressure": "Pa (or any pressure unit)",
     "ModelFile.parameters": "per parameter",
     "ModelFile.network": "-",
     "ModelFile.excitation": "-",
@@ -510,10 +514,67 @@ def render_cli() -> str:
 
 # ---------------------------------------------------------------------------
 
+def _setting_range(meta: dict) -> str:
+    parts = []
+    for key, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
+        if meta.get(key) is not None:
+            parts.append(f"{sym} {meta[key]:g}")
+    if meta.get("choices"):
+        parts.append(" / ".join(f"`{c}`" for c in meta["choices"]))
+    if meta.get("optional"):
+        parts.append("or unset")
+    return ", ".join(parts) or "-"
+
+
+def render_solvers(builtin_only: bool = False) -> str:
+    """The solver reference page: every installed solver (only bushframe's own with ``builtin_only``)."""
+    from bushframe.registry import solvers  # noqa: PLC0415
+
+    out = [HEADER.format(source="the solvers of the bushframe.solvers entry-point group"),
+           "# Solvers\n\n",
+           "Steady-state solvers register in the `bushframe.solvers` entry-point group, the built-in ones "
+           "exactly like a third-party package's (see [Architecture](../architecture.md)). Each is a "
+           "`bushframe.solvers.base.Solver` with a settings dataclass whose fields declare their ranges; "
+           "`--method NAME` on the command line and `solver: {method: NAME, NAME: {setting: value}}` in a "
+           "model file select it. `bushframe solvers` lists the installed ones.\n\n",
+           "| method | summary | from |\n|---|---|---|\n"]
+    entries = []
+    from bushframe.solvers import available  # noqa: PLC0415
+
+    for name in available():
+        info = solvers.info(name)
+        if builtin_only and info.distribution != BUILTIN_DISTRIBUTION:
+            continue
+        entries.append((name, solvers.get(name), info))
+    for name, cls, info in entries:
+        out.append(f"| [`{name}`](#{name}) | {_md_cell(cls.summary)} | {info.distribution} |\n")
+    for name, cls, info in entries:
+        out.append(f"\n## {name}\n\n{cls.summary}\n\n")
+        doc = inspect.getdoc(cls)
+        if doc:
+            out.append(_rst_to_md(doc) + "\n\n")
+        caps = ", ".join(f"`{c.value}`" for c in sorted(cls.capabilities, key=lambda c: c.value)) or "none"
+        out.append(f"Capabilities: {caps}. Class `{info.target}`.\n\n")
+        specs = cls.Settings.specs()
+        if specs:
+            out.append("**Settings** (`" + cls.Settings.__name__ + "`)\n\n| setting | default | allowed | meaning |\n"
+                       "|---|---|---|---|\n")
+            for key, default, meta in specs:
+                out.append(f"| `{key}` | `{default!r}` | {_md_cell(_setting_range(meta))} | "
+                           f"{_md_cell(meta.get('help', ''))} |\n")
+            out.append("\n")
+        if cls.diagnostics:
+            out.append("**Per-row diagnostics** (run.json)\n\n| name | unit | meaning |\n|---|---|---|\n")
+            for d in cls.diagnostics:
+                out.append(f"| `{d.name}` | {_md_cell(d.unit)} | {_md_cell(d.description)} |\n")
+    return "".join(out)
+
+
 PAGES: dict[str, Callable[[], str]] = {
     "docs/reference/model-file.md": render_model_file,
     "docs/reference/elements.md": render_elements,
     "docs/reference/cli.md": render_cli,
+    "docs/reference/solvers.md": lambda: render_solvers(builtin_only=True),
 }
 
 

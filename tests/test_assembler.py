@@ -64,9 +64,9 @@ def test_model_II_transfer_function_equals_eq12(override):
 def test_reduced_states_are_the_papers():
     """Massless walls and no fluid compliance: state {y1, y2, q} (eq. 24); model III keeps pressures."""
     asm = load_model(MODEL_DEFS / "IV-1.yaml").assembly()
-    assert asm.state_names == ["u[wall1]", "u[wall2]", "q[track_inertance]"]
+    assert asm.layout.state_names == ["u[wall1]", "u[wall2]", "q[track_inertance]"]
     asm3 = load_model(MODEL_DEFS / "III.yaml").assembly()
-    assert sorted(asm3.state_names) == ["dp[compliance1]", "dp[compliance2]", "q[track_inertance]"]
+    assert sorted(asm3.layout.state_names) == ["dp[compliance1]", "dp[compliance2]", "q[track_inertance]"]
 
 
 def test_rest_state_has_absolute_rest_pressure():
@@ -74,10 +74,10 @@ def test_rest_state_has_absolute_rest_pressure():
     asm = m.assembly()
     prep = asm.prepare(m.parameters.evaluate(np.array([1e-3])), 1)
     y = asm.rest_unknowns(prep)
-    P = asm.pressures(y)
+    P = asm.layout.pressures(y)
     # V_c(p0) = V_c0 with the baseline cubic, so both chambers rest at p0 = 121.3 kPa
     for node in ("chamber1", "chamber2"):
-        assert P[0, asm.hcol[node]] == pytest.approx(1.213e5, rel=1e-4)
+        assert P[0, asm.layout.hyd_column[node]] == pytest.approx(1.213e5, rel=1e-4)
 
 
 def test_model_I_linear_limit_closed_form():
@@ -143,7 +143,7 @@ def _two_track_closed_form(p, s):
 def test_variant_two_parallel_tracks_matches_closed_form():
     m = model_from_text(TWO_TRACKS)
     asm = m.assembly()
-    assert asm.state_names == ["u[w1]", "u[w2]", "q[t1I]", "q[t2I]"]
+    assert asm.layout.state_names == ["u[w1]", "u[w2]", "q[t1I]", "q[t2I]"]
     f = np.linspace(1, 50, 50)
     s = 2j * np.pi * f
     prep = asm.prepare(m.parameters.evaluate(np.full(f.shape, 1e-3)), len(f))
@@ -160,7 +160,7 @@ def test_variant_resistor_only_track_runs_in_time_domain():
         "  - {name: orifice, type: resistor, between: [c1, c2], R: R_2}\n")
     m = model_from_text(text)
     asm = m.assembly()
-    assert asm.state_names == ["u[w1]", "u[w2]"]
+    assert asm.layout.state_names == ["u[w1]", "u[w2]"]
     from bushframe.solvers.rk4gl import RK4GLSettings
     r = run(m, [1e-3], [2.0, 10.0, 40.0], method="rk4gl", settings=RK4GLSettings(points_per_period=256))
     rt = run(m, [1e-3], [2.0, 10.0, 40.0], method="tf")
@@ -210,7 +210,7 @@ def test_one_nonfinite_row_does_not_spoil_the_batch_newton():
     z[:, 0] = [1e-5, np.nan, -2e-5, 3e-5]
     y0 = asm.rest_unknowns(prep)
     xdot = np.full(B, 0.01)
-    d = {i: np.zeros(B) for i in asm.frac}
+    d = {i: np.zeros(B) for i in asm.layout.frac}
     y, ok, _ = asm.solve(prep, z, np.zeros(B), xdot, d, y0)
     assert ok.tolist() == [True, False, True, True]
     fz = asm.frozen(prep, z, np.zeros(B), xdot, d)

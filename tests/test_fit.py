@@ -16,6 +16,7 @@ from bushframe.fit import (Evaluator, PerAmplitudeFit, fit, fitted_model_text, h
                            rms_by_amplitude, rms_error, write_fit)
 from bushframe.model import load_model
 from bushframe.solvers.rk4gl import RK4GLSettings
+from bushframe.solvers import Reason
 from bushframe.sweep import run
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -277,11 +278,10 @@ def test_unevaluable_start_is_an_input_error(monkeypatch):
     data = synthetic(m, [1e-3], FREQS[::10])
     orig = fitmod.Evaluator._solve
 
-    def failing(self, prep, amp, freq):
-        K, ok, reason, pmin = orig(self, prep, amp, freq)
-        ok[0] = False
-        reason[0] = "no steady state within 3 periods"
-        return K, ok, reason, pmin
+    def failing(self, prep, amp, freq, start=None):
+        res = orig(self, prep, amp, freq, start=start)
+        res.fail([0], Reason.NOT_CONVERGED, "no steady state within 3 periods")
+        return res
 
     monkeypatch.setattr(fitmod.Evaluator, "_solve", failing)
     with pytest.raises(InputError, match=r"cannot be evaluated .* 1 mm 1 Hz: no steady state"):
@@ -291,7 +291,7 @@ def test_unevaluable_start_is_an_input_error(monkeypatch):
 def test_rk4gl_evaluation_refuses_steps_beyond_the_stability_limit():
     """The fitter refuses what the sweep refuses: RK4/GL rows whose step is far beyond the stability limit.
 
-    With strong wall friction (mu_c = 60 N) at N_h = 12 the numerically
+    With strong wall friction (mu_c = 60 N) at N_h = 16 the numerically
     unstable fast mode is bounded by tanh friction, so solve_rk4gl settles
     and reports these rows as converged; their K is not to be trusted.
     """
@@ -299,16 +299,17 @@ def test_rk4gl_evaluation_refuses_steps_beyond_the_stability_limit():
     from bushframe.sweep import rk4_refusal
 
     m = load_model(MODELS / "IV-1.yaml")
-    f = np.array([3.0, 5.0, 8.0, 12.0])
-    amp = np.full(4, 1e-3)
-    st = RK4GLSettings(points_per_period=12, max_periods=200)
+    f = np.array([3.0, 5.0, 8.0, 12.0, 20.0, 40.0])
+    amp = np.full(f.size, 1e-3)
+    st = RK4GLSettings(points_per_period=16, max_periods=200)
     vals = m.parameters.evaluate(amp)
-    vals["mu_c"] = np.full(4, 60.0)
+    vals["mu_c"] = np.full(f.size, 60.0)
     asm = m.assembly()
-    prep = asm.prepare(vals, 4)
+    prep = asm.prepare(vals, f.size)
     raw = solve_rk4gl(asm, prep, f, amp, st)
     refuse, why = rk4_refusal(asm, prep, f, st)
-    assert (raw.converged & refuse).any()          # the solver alone would have accepted them
+    assert (raw.converged & refuse).any()          # the march alone would have accepted them
+    assert (~refuse).any()                         # and some rows are not refused
     b = Evaluator(m, amp, f, "rk4gl", st).evaluate([{"mu_c": 60.0}])
     assert not b.ok[0][refuse].any()
     assert all("stability limit" in r and "--points-per-period" in r for r in b.reason[0][refuse])

@@ -19,7 +19,8 @@ from bushframe.data import MeasuredData
 from bushframe.errors import SolverInterrupted
 from bushframe.fit import _DIFF_STEPS, Evaluator, _Problem, _scaling, fit
 from bushframe.model import load_model
-from bushframe.solvers.hb import HBResult, HBSettings, HBStart, solve_hb
+from bushframe.solvers import SteadyState
+from bushframe.solvers.hb import HBSettings, HBStart, solve_hb
 
 from conftest import MODEL_DEFS
 
@@ -59,8 +60,8 @@ def test_result_carries_the_state_of_converged_rows(base):
     assert np.array_equal(s.samples, base.diagnostics["samples"])
     for b in range(AMPS.size):
         assert s.Z[b].shape[-1] == 2 * s.harmonics[b] + 1 and s.Y[b].shape[0] == s.samples[b]
-    # positional construction of HBResult is unchanged (state defaults to None)
-    assert HBResult(base.K, base.converged).state is None
+    # a result built without a state has none (state defaults to None)
+    assert SteadyState("hb", base.K, base.converged, base.reason, base.message).state is None
 
 
 def test_warm_start_at_the_same_parameters_is_a_fixed_point(iv1, base):
@@ -117,7 +118,7 @@ def test_failed_warm_rows_fall_back_to_a_cold_solve(iv1, base):
     for b in (3, 7):
         assert r.K[b] == pytest.approx(base.K[b], rel=1e-12)
     r2 = _solve(iv1, start=bad, refine=False, fallback=False)
-    assert not r2.converged[3] and r2.diagnostics["reason"][3].startswith("warm start:")
+    assert not r2.converged[3] and r2.message[3].startswith("warm start:")
     assert r2.converged[np.arange(AMPS.size) != 3].all()
 
 
@@ -149,7 +150,7 @@ def test_interrupt_keeps_finished_warm_rows_and_their_states(iv1, base):
     assert done[warm].all() and not done[cold_rows].any()
     np.testing.assert_allclose(part.K[done], full.K[done], rtol=1e-12)
     assert np.isnan(part.K[~done]).all()
-    assert set(part.diagnostics["reason"][~done]) == {"interrupted before this point finished"}
+    assert set(part.message[~done]) == {"interrupted before this point finished"}
     assert part.state.has[done].all() and not part.state.has[~done].any()
     assert part.diagnostics["warm_start"][done].all()
 
@@ -177,13 +178,13 @@ def test_fit_jacobian_with_warm_starts_matches_central_references(iv1, monkeypat
     (base at k_tol = 1e-6) it is dominated by the k_tol = 1e-4
     discretisation, measured 1.2e-3 at most here (tolerance 1e-2).
     """
-    from bushframe.solvers import hb as hbmod
+    from bushframe.solvers.hb import solver as hbmod   # the module the hb solver calls solve_hb from
 
     calls = []
     orig = hbmod.solve_hb
 
     def spy(*a, **kw):
-        calls.append((a[1].B, kw.get("start") is not None, kw.get("refine", True)))
+        calls.append((a[1].B, kw.get("start") is not None, kw["settings"].warm_refine))
         return orig(*a, **kw)
 
     monkeypatch.setattr(hbmod, "solve_hb", spy)

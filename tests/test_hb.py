@@ -12,7 +12,8 @@ from bushframe.element import MechanicalElement, ParamSpec
 from bushframe.model import Model, load_model
 from bushframe.registry import registry
 from bushframe.schema import network_from_data
-from bushframe.solvers.hb import HBResult, HBSettings, solve_hb
+from bushframe.solvers import Reason, SteadyState
+from bushframe.solvers.hb import HBSettings, solve_hb
 from bushframe.solvers.rk4gl import RK4GLSettings, solve_rk4gl
 from bushframe.sweep import batch_grid, run
 from bushframe.yamlio import load_yaml
@@ -170,12 +171,12 @@ def test_linear_network_equals_transfer_function(source):
         model = _model_from_text(TWO_TRACKS if source == "two-tracks" else RUBBER_ONLY)
     asm, prep, freq, amp = _batch(model)
     res = solve_hb(asm, prep, freq, amp)
-    assert isinstance(res, HBResult)
+    assert isinstance(res, SteadyState) and res.method == "hb"
     assert res.K.shape == (200,) and res.converged.all()
     K_tf = asm.stiffness(prep, 2j * np.pi * freq)
     assert np.max(_rel(res.K, K_tf)) < 1e-9
     d = res.diagnostics
-    assert np.all(d["reason"] == "")
+    assert np.all(res.message == "") and np.all(res.reason == Reason.OK)
     assert d["harmonics"].dtype.kind == "i" and np.all(d["harmonics"] >= 8)
     assert d["harmonic_ratio_2_5"].shape == (200, 4)
     assert np.nanmax(d["harmonic_ratio_2_5"]) < 1e-10        # a linear network makes no harmonics
@@ -335,7 +336,7 @@ def test_non_convergence_is_reported():
     res = solve_hb(asm, prep, freq, amp, HBSettings(max_iterations=1, continuation=False))
     assert not res.converged.any()
     assert np.all(np.isnan(res.K))
-    assert all("Newton did not converge" in r for r in res.diagnostics["reason"])
+    assert all("Newton did not converge" in r for r in res.message)
 
 
 def test_continuation_rescues_rows_the_linear_start_cannot_reach():
@@ -352,7 +353,7 @@ def test_unresolved_harmonics_are_reported():
     asm, prep, freq, amp = _batch(_iv1(), amps=np.array([2.0e-3]), freqs=np.array([30.0]))
     res = solve_hb(asm, prep, freq, amp, HBSettings(k_tol=1e-5, max_samples=64))
     assert not res.converged[0] and np.isnan(res.K[0])
-    assert "not resolved" in res.diagnostics["reason"][0] and "max_samples" in res.diagnostics["reason"][0]
+    assert "not resolved" in res.message[0] and "max_samples" in res.message[0]
     assert np.isfinite(res.diagnostics["K_last"][0])
 
 
@@ -385,7 +386,7 @@ def test_batch_is_solved_in_parts_with_the_same_result():
     np.testing.assert_allclose(parts.K, whole.K, rtol=1e-9)
     for k in ("harmonics", "samples"):
         assert np.array_equal(parts.diagnostics[k], whole.diagnostics[k])
-    assert parts.diagnostics["reason"].shape == (20,)
+    assert parts.message.shape == (20,)
     np.testing.assert_allclose(parts.traces["F_T"], whole.traces["F_T"], rtol=1e-7, atol=1e-9)
     assert len(parts.state) == 20 and parts.state.has.all()
     # a warm start through the parts

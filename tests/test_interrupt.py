@@ -22,7 +22,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+import bushframe.solvers.rk4gl.solver as rk4gl_solver
 import bushframe.sweep as sweep_mod
+import bushframe.sweep.execution as sweep_execution
+import bushframe.sweep.orchestration as sweep_orchestration
 from bushframe.cli import app
 from bushframe.errors import SolverInterrupted
 from bushframe.model import load_model
@@ -54,7 +57,7 @@ def full_rk(iv1):
 
 
 def test_solver_hands_back_finished_rows(iv1):
-    """solve_rk4gl itself: SolverInterrupted with a partial TimeResult and the finished rows."""
+    """solve_rk4gl itself: SolverInterrupted with a partial SteadyState and the finished rows."""
     asm = iv1.assembly()
     amp, freq = sweep_mod.batch_grid(AMPS, FREQS)
     prep = asm.prepare(iv1.parameters.evaluate(amp), len(amp))
@@ -66,9 +69,9 @@ def test_solver_hands_back_finished_rows(iv1):
     assert 10 <= done.sum() < len(amp)
     np.testing.assert_allclose(part.K[done], full.K[done], rtol=1e-12)
     assert np.array_equal(part.converged[done], full.converged[done])
-    assert np.array_equal(part.periods[done], full.periods[done])
+    assert np.array_equal(part.diagnostics["periods"][done], full.diagnostics["periods"][done])
     assert not part.converged[~done].any() and np.isnan(part.K[~done]).all()
-    assert all(part.reason[i] == "interrupted before this point finished" for i in np.flatnonzero(~done))
+    assert all(part.message[i] == "interrupted before this point finished" for i in np.flatnonzero(~done))
 
 
 def test_one_chunk_sweep_keeps_finished_points(iv1, full_rk):
@@ -113,26 +116,26 @@ def test_solve_hb_raises_solver_interrupted(iv1):
     done, part = exc.value.done, exc.value.partial
     assert done.any() and not done.all()
     assert np.all(np.isfinite(part.K[done & part.converged])) and np.isnan(part.K[~done]).all()
-    assert set(part.diagnostics["reason"][~done]) == {"interrupted before this point finished"}
+    assert set(part.message[~done]) == {"interrupted before this point finished"}
 
 
 def test_interrupt_during_bisection_keeps_the_finished_half(iv1, monkeypatch):
     """A chunk split after a solver error (bisection) keeps its finished half when interrupted in the other."""
-    real = sweep_mod._solve_chunk
+    real = sweep_execution.solve_chunk
     calls = []
 
-    def chunk(model, method, settings, amp, freq, progress=None):
+    def chunk(model, solver, amp, freq, progress=None):
         calls.append(len(amp))
         if len(calls) == 1:
             raise RuntimeError("injected solver failure")
         if len(calls) == 3:   # the second half: interrupted with its first two rows finished
-            part = real(model, method, settings, amp, freq)
+            part = real(model, solver, amp, freq)
             done = np.zeros(len(amp), dtype=bool)
             done[:2] = True
             raise ChunkInterrupted(part, done)
-        return real(model, method, settings, amp, freq, progress)
+        return real(model, solver, amp, freq, progress)
 
-    monkeypatch.setattr(sweep_mod, "_solve_chunk", chunk)
+    monkeypatch.setattr(sweep_execution, "solve_chunk", chunk)
     with pytest.raises(SweepInterrupted) as exc:
         run(iv1, [1e-3], np.arange(2.0, 10.0), "rk4gl", RK4GLSettings(points_per_period=32))
     p = exc.value.partial
@@ -151,12 +154,12 @@ def test_cli_interrupt_inside_the_only_chunk_writes_partial(tmp_path, monkeypatc
     complete = {(r["amplitude_pp_mm"], r["frequency_hz"]): r for r in _csv_rows(out / "stiffness.csv")}
     before = {p.name: p.read_bytes() for p in out.iterdir()}
 
-    real = sweep_mod.solve_rk4gl
+    real = rk4gl_solver.solve_rk4gl
 
     def interrupted(asm, prep, freq, amp, settings=None, progress=None):
         return real(asm, prep, freq, amp, settings, progress=interrupt_after(15))
 
-    monkeypatch.setattr(sweep_mod, "solve_rk4gl", interrupted)
+    monkeypatch.setattr(rk4gl_solver, "solve_rk4gl", interrupted)
     res = RUNNER.invoke(app, args)
     assert res.exit_code == 130, res.output
     assert "Traceback" not in res.output
@@ -173,18 +176,18 @@ def test_cli_interrupt_inside_the_only_chunk_writes_partial(tmp_path, monkeypatc
 
 def test_worker_processes_hand_back_rows_in_flight(iv1, full_rk, monkeypatch):
     """--jobs 2 with one chunk per worker: the parent's interrupt collects the workers' finished rows."""
-    real = sweep_mod._run_pool
+    real = sweep_orchestration.run_pool
     n = len(full_rk.K)
 
-    def pool(model, method, settings, amp, freq, plan, progress, absorb, done, n_, after_chunk):
+    def pool(model, solver, amp, freq, plan, progress, absorb, done, n_, after_chunk):
         t0 = time.monotonic()
 
         def prog(d, t):   # the parent interrupts itself once the workers report progress (as SIGINT would)
             if d >= 12 or time.monotonic() - t0 > 60:
                 raise KeyboardInterrupt
-        return real(model, method, settings, amp, freq, plan, prog, absorb, done, n_, after_chunk)
+        return real(model, solver, amp, freq, plan, prog, absorb, done, n_, after_chunk)
 
-    monkeypatch.setattr(sweep_mod, "_run_pool", pool)
+    monkeypatch.setattr(sweep_orchestration, "run_pool", pool)
     with pytest.raises(SweepInterrupted) as exc:
         run(iv1, AMPS, FREQS, "rk4gl", RK, progress=lambda d, t: None, jobs=2)
     p = exc.value.partial

@@ -135,7 +135,7 @@ def _k_gl(m: Model, freqs, amp, n_h: int) -> np.ndarray:
     asm = m.assembly()
     prep = asm.prepare(m.parameters.evaluate(np.full(len(freqs), amp)), len(freqs))
     th = 2 * np.pi / n_h
-    for i in asm.frac:
+    for i in asm.layout.frac:
         ep = prep.eparams[i]
         a = np.asarray(ep["alpha"], dtype=float)
         ep["eta"] = ep["eta"] * np.where(a == 1.0, 1.0, gl_symbol(a, th) / (1j * th) ** a)

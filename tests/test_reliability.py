@@ -20,12 +20,16 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+import bushframe.solvers.rk4gl.solver as rk4gl_solver
 import bushframe.sweep as sweep_mod
+import bushframe.sweep.execution as sweep_execution
 from bushframe.cli import app
 from bushframe.errors import BushframeError, InputError
 from bushframe.model import load_model
 from bushframe.output import CSV_COLUMNS, atomic_write, write_results
-from bushframe.solvers.rk4gl import RK4GLSettings, TimeResult
+from bushframe.solvers import Reason, SteadyState
+from bushframe.solvers.diagnostics import apply_diagnoses
+from bushframe.solvers.rk4gl import RK4GLSettings
 from bushframe.sweep import SweepInterrupted, SweepMemoryError, plan_chunks, run
 
 from conftest import DATA_CSV, MODEL_DEFS, interrupt_after
@@ -254,7 +258,7 @@ def test_unreadable_bytes_in_data_and_model(tmp_path):
 
 def test_sweep_too_large_for_memory_is_refused_before_starting(tmp_path, monkeypatch):
     calls = []
-    monkeypatch.setattr(sweep_mod, "solve_rk4gl", lambda *a, **k: calls.append(1))
+    monkeypatch.setattr(rk4gl_solver, "solve_rk4gl", lambda *a, **k: calls.append(1))
     res = cli("run", MODEL_DEFS / "IV-1.yaml", "--out", tmp_path / "o", "--points-per-period", "65536",
               "--max-periods", "100000")
     assert res.exit_code == 2
@@ -313,14 +317,14 @@ def test_diverging_point_is_marked_and_the_rest_completes(tmp_path):
 
 def test_solver_exception_on_one_row_is_contained(monkeypatch):
     """A solver that raises for one row: that row fails with the exception as reason, the others run."""
-    real = sweep_mod.solve_rk4gl
+    real = rk4gl_solver.solve_rk4gl
 
     def flaky(asm, prep, freq, amp, settings, progress=None):
         if np.any(np.isclose(freq, 7.0)):
             raise FloatingPointError("synthetic breakdown at 7 Hz")
         return real(asm, prep, freq, amp, settings, progress=progress)
 
-    monkeypatch.setattr(sweep_mod, "solve_rk4gl", flaky)
+    monkeypatch.setattr(rk4gl_solver, "solve_rk4gl", flaky)
     m = load_model(MODEL_DEFS / "II.yaml")
     r = run(m, [1e-3], [5.0, 6.0, 7.0, 8.0], "rk4gl", RK4GLSettings(points_per_period=32))
     assert r.converged.tolist() == [True, True, False, True]
@@ -334,9 +338,10 @@ def test_non_finite_K_reported_as_converged_is_refused(monkeypatch):
         B = len(freq)
         K = np.full(B, 1e6 + 0j)
         K[0] = np.nan
-        return TimeResult(K, np.ones(B, dtype=bool), np.full(B, 3), np.zeros(B), np.full(B, 1e5), [""] * B)
+        return SteadyState("rk4gl", K, np.ones(B, dtype=bool), np.zeros(B), [""] * B,
+                           diagnostics={"periods": np.full(B, 3), "min_pressure_pa": np.full(B, 1e5)})
 
-    monkeypatch.setattr(sweep_mod, "solve_rk4gl", liar)
+    monkeypatch.setattr(rk4gl_solver, "solve_rk4gl", liar)
     r = run(load_model(MODEL_DEFS / "II.yaml"), [1e-3], [5.0, 6.0], "rk4gl", RK4GLSettings(points_per_period=32))
     assert r.converged.tolist() == [False, True]
     assert r.diagnostics["reason"][0] == "non-finite stiffness"
@@ -347,20 +352,27 @@ def test_non_finite_K_reported_as_converged_is_refused(monkeypatch):
 # ---------------------------------------------------------------------------
 
 def _fake_result(periods, pmin, conv=True):
+    """A solve_rk4gl stand-in: every row converged (or not) after ``periods`` periods, lowest pressure ``pmin``,
+    and friction elements whose |sigma v| peaks at 0.5 over the period (diagnosed by the real plugin)."""
     def fake(asm, prep, freq, amp, settings, progress=None):
         B = len(freq)
-        tr = None
-        if settings.traces:
-            N = settings.points_per_period
-            F = 4.0 * np.tanh(0.5) * np.sin(np.linspace(0, 2 * np.pi, N))   # |sigma v| peaks at 0.5
-            tr = {f"force[{n}]": np.tile(F, (B, 1)) for n in ("wall1_friction", "wall2_friction")}
-        return TimeResult(np.full(B, 1e6 + 1e5j), np.full(B, conv), np.full(B, periods), np.zeros(B),
-                          np.full(B, pmin), [""] * B, traces=tr)
+        res = SteadyState("rk4gl", np.full(B, 1e6 + 1e5j), np.full(B, conv), np.where(conv, 0, Reason.NOT_CONVERGED),
+                          [""] * B, diagnostics={"periods": np.full(B, periods), "min_pressure_pa": np.full(B, pmin)})
+        els = asm.network.elements
+        N = settings.points_per_period
+        signals = {}
+        for i, e in enumerate(els):
+            if e.type_name == "tanh_friction":
+                sigma = np.asarray(prep.eparams[i]["sigma"], dtype=float)[:, None]
+                v = 0.5 / sigma * np.sin(np.linspace(0, 2 * np.pi, N))[None, :]
+                signals[i] = {"v": v}
+        apply_diagnoses(res, asm.network, prep.eparams, np.arange(B), signals)
+        return res
     return fake
 
 
 def test_suspect_states_are_warned_per_point_and_summarised(tmp_path, monkeypatch):
-    monkeypatch.setattr(sweep_mod, "solve_rk4gl", _fake_result(periods=5, pmin=1.0e3))
+    monkeypatch.setattr(rk4gl_solver, "solve_rk4gl", _fake_result(periods=5, pmin=1.0e3))
     out = tmp_path / "o"
     res = cli("run", MODEL_DEFS / "IV-1.yaml", "--freqs", "5,10", "--amplitudes", "2", "--max-periods", "5",
               "--out", out, "--no-plot")
@@ -377,7 +389,7 @@ def test_suspect_states_are_warned_per_point_and_summarised(tmp_path, monkeypatc
 
 
 def test_no_cavitation_warning_for_gauge_models(monkeypatch):
-    monkeypatch.setattr(sweep_mod, "solve_rk4gl", _fake_result(periods=3, pmin=-5e4))
+    monkeypatch.setattr(rk4gl_solver, "solve_rk4gl", _fake_result(periods=3, pmin=-5e4))
     r = run(load_model(MODEL_DEFS / "II.yaml"), [1e-3], [5.0], "rk4gl", RK4GLSettings(points_per_period=32))
     assert r.warning_summary() == []
 
@@ -415,7 +427,7 @@ def test_atomic_write_failure_keeps_previous_file(tmp_path, monkeypatch):
 
 def _interrupt_on_call(monkeypatch, n_ok):
     """Let ``n_ok`` chunk solves finish, then raise KeyboardInterrupt (as Ctrl-C inside the solver)."""
-    real = sweep_mod._solve_chunk
+    real = sweep_execution.solve_chunk
     calls = []
 
     def chunk(*a, **k):
@@ -424,7 +436,7 @@ def _interrupt_on_call(monkeypatch, n_ok):
             raise KeyboardInterrupt
         return real(*a, **k)
 
-    monkeypatch.setattr(sweep_mod, "_solve_chunk", chunk)
+    monkeypatch.setattr(sweep_execution, "solve_chunk", chunk)
     return calls
 
 

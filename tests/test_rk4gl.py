@@ -8,7 +8,7 @@ import pytest
 from bushframe.model import Model, load_model
 from bushframe.schema import network_from_data
 from bushframe.solvers.reference import solve_reference
-from bushframe.solvers.rk4gl import RK4GLSettings, _excitation_signs, history_tail_weight, solve_rk4gl
+from bushframe.solvers.rk4gl import RK4GLSettings, history_tail_weight, solve_rk4gl
 from bushframe.yamlio import load_yaml
 
 from conftest import MODEL_DEFS
@@ -42,7 +42,7 @@ def _random_instant(asm, prep, seed=0):
     z = z0 + rng.standard_normal(z0.shape) * np.maximum(np.abs(z0), 1e-4) * 0.01
     x = rng.uniform(-1e-3, 1e-3, B)
     xd = rng.uniform(-0.2, 0.2, B)
-    d = rng.standard_normal((len(asm.frac), B)) * 1e-3
+    d = rng.standard_normal((len(asm.layout.frac), B)) * 1e-3
     return z, y0, x, xd, d
 
 
@@ -53,27 +53,27 @@ def test_stepper_equals_newton_solve(name):
     st = asm.stepper(prep)
     assert st.fallback == ""
     z, y0, x, xd, d = _random_instant(asm, prep)
-    dd = {i: d[j] for j, i in enumerate(asm.frac)}
+    dd = {i: d[j] for j, i in enumerate(asm.layout.frac)}
     yb, okb, (F, Rm) = asm.solve(prep, z, x, xd, dd, y0, forces=True)
     dzb = asm.derivatives(prep, z, yb, x, xd, dd)
     zt = np.ascontiguousarray(z.T)
     y, ok, dz, (FT, P, Fm) = st.stage(zt, x, xd, st.displacements(zt, x), d, y0.T.copy(), forces="all")
     assert ok.all() and okb.all()
     # scale of each unknown: largest value of its kind (velocities, pressures, flows) in the batch
-    kinds = np.array([nm[0] for nm in asm.unknown_names])
+    kinds = np.array([nm[0] for nm in asm.layout.unknown_names])
     scale = np.array([np.max(np.abs(yb[:, kinds == k])) for k in kinds]) + 1e-300
     assert np.max(np.abs(y.T - yb) / scale) < 1e-10
     np.testing.assert_allclose(dz.T, dzb, rtol=1e-9, atol=1e-12 * np.max(np.abs(dzb)))
     np.testing.assert_allclose(FT, Rm[:, 1], rtol=1e-12)
     np.testing.assert_allclose(Fm.T, F, rtol=1e-12, atol=1e-12 * np.max(np.abs(F)))
-    np.testing.assert_allclose(P.T, asm.pressures(yb)[:, 1:], rtol=1e-10, atol=1e-10 * np.max(np.abs(P)))
+    np.testing.assert_allclose(P.T, asm.layout.pressures(yb)[:, 1:], rtol=1e-10, atol=1e-10 * np.max(np.abs(P)))
 
 
 def test_block_plan_of_model_IV1_needs_no_newton_iteration():
     m = _model("IV-1")
     asm, prep, _, _ = _batch(m, [1e-3], [1])
     plan = asm.block_plan(prep)
-    assert plan.n_blocks == asm.m          # all blocks 1 x 1
+    assert plan.n_blocks == asm.layout.m          # all blocks 1 x 1
     assert plan.nonlinear_blocks == 0      # friction and turbulent track enter with known arguments
     text = "\n".join(plan.describe(asm))
     assert "newton" not in text and "v[wall1]" in text
@@ -109,7 +109,7 @@ def test_nonlinear_block_iterates_and_matches_reference():
     plan = asm.block_plan(prep)
     assert plan.nonlinear_blocks == 1
     z, y0, x, xd, d = _random_instant(asm, prep, seed=3)
-    dd = {i: d[j] for j, i in enumerate(asm.frac)}
+    dd = {i: d[j] for j, i in enumerate(asm.layout.frac)}
     yb, _, _ = asm.solve(prep, z, x, xd, dd, y0)
     st = asm.stepper(prep)
     zt = np.ascontiguousarray(z.T)
@@ -120,7 +120,7 @@ def test_nonlinear_block_iterates_and_matches_reference():
     r = solve_rk4gl(asm, prep, f, amp, s)
     ref = solve_reference(asm, prep, f, amp, s)
     assert r.converged.all() and ref.converged.all()
-    np.testing.assert_array_equal(r.periods, ref.periods)
+    np.testing.assert_array_equal(r.diagnostics["periods"], ref.diagnostics["periods"])
     assert np.max(np.abs(r.K / ref.K - 1)) < 1e-9
 
 
@@ -138,13 +138,13 @@ def test_fast_equals_reference(name, amp, freq):
     r = solve_rk4gl(asm, prep, f, a, s)
     ref = solve_reference(asm, prep, f, a, s)
     assert r.converged.all() and ref.converged.all()
-    np.testing.assert_array_equal(r.periods, ref.periods)
-    assert r.row_steps == ref.row_steps
+    np.testing.assert_array_equal(r.diagnostics["periods"], ref.diagnostics["periods"])
+    assert r.stats["row_steps"] == ref.stats["row_steps"]
     assert np.max(np.abs(r.K / ref.K - 1)) < 1e-9
-    np.testing.assert_allclose(r.change, ref.change, rtol=1e-6)
-    np.testing.assert_allclose(r.harmonics, ref.harmonics, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(r.diagnostics["change"], ref.diagnostics["change"], rtol=1e-6)
+    np.testing.assert_allclose(r.diagnostics["harmonic_ratio_2_5"], ref.diagnostics["harmonic_ratio_2_5"], rtol=1e-6, atol=1e-12)
     if name == "IV-1":
-        np.testing.assert_allclose(r.min_pressure, ref.min_pressure, rtol=1e-9)
+        np.testing.assert_allclose(r.diagnostics["min_pressure_pa"], ref.diagnostics["min_pressure_pa"], rtol=1e-9)
 
 
 def test_fast_history_equals_direct_history():
@@ -154,10 +154,10 @@ def test_fast_history_equals_direct_history():
     asm, prep, f, a = _batch(m, amp, freq)
     r_auto = solve_rk4gl(asm, prep, f, a, RK4GLSettings(points_per_period=128))
     r_dir = solve_rk4gl(asm, prep, f, a, RK4GLSettings(points_per_period=128, engine="direct"))
-    assert r_auto.engine == "FastHistory"     # auto picks block FFT for the full history
-    assert r_dir.engine == "DirectHistory"
+    assert r_auto.stats["history_engine"] == "FastHistory"     # auto picks block FFT for the full history
+    assert r_dir.stats["history_engine"] == "DirectHistory"
     assert r_auto.converged.all()
-    np.testing.assert_array_equal(r_auto.periods, r_dir.periods)
+    np.testing.assert_array_equal(r_auto.diagnostics["periods"], r_dir.diagnostics["periods"])
     assert np.max(np.abs(r_auto.K / r_dir.K - 1)) < 1e-10
 
 
@@ -181,20 +181,20 @@ def test_truncated_history_error_decreases_with_length():
     asm, prep, f, a = _batch(m, [1e-3, 1e-3], [5.0, 30.0])
     s = dict(points_per_period=64, tolerance=1e-5)
     full = solve_rk4gl(asm, prep, f, a, RK4GLSettings(**s))
-    assert np.all(full.truncation_error == 0)
+    assert np.all(full.diagnostics["history_truncation_error"] == 0)
     errs, est = [], []
     for nj in (16, 64, 256):
         r = solve_rk4gl(asm, prep, f, a, RK4GLSettings(history=nj, **s))
         assert r.converged.all()
         errs.append(np.max(np.abs(r.K / full.K - 1)))
-        est.append(np.max(r.truncation_error))
+        est.append(np.max(r.diagnostics["history_truncation_error"]))
     assert all(e2 < e1 for e1, e2 in zip(errs, errs[1:])), errs
     assert all(e2 < e1 for e1, e2 in zip(est, est[1:])), est
     # the estimate (relative error bound of the GL derivatives) is not smaller than the K error
     assert all(k <= e for k, e in zip(errs, est)), (errs, est)
     # a history at least as long as the run is the full history
-    r = solve_rk4gl(asm, prep, f, a, RK4GLSettings(history=full.steps, **s))
-    assert np.all(r.truncation_error == 0)
+    r = solve_rk4gl(asm, prep, f, a, RK4GLSettings(history=full.stats["steps"], **s))
+    assert np.all(r.diagnostics["history_truncation_error"] == 0)
     assert np.max(np.abs(r.K / full.K - 1)) < 1e-13
 
 
@@ -210,16 +210,16 @@ def test_diverging_and_unconverged_rows_are_reported():
     asm, prep, f, a = _batch(m, amp, [5.0, 5.0, 5.0], values=vals)
     r = solve_rk4gl(asm, prep, f, a, RK4GLSettings(points_per_period=32, max_periods=40))
     assert r.converged[0] and r.converged[2]
-    assert not r.converged[1] and np.isnan(r.K[1]) and r.reason[1].startswith("diverged")
-    assert r.reason[0] == r.reason[2] == ""
+    assert not r.converged[1] and np.isnan(r.K[1]) and r.message[1].startswith("diverged")
+    assert r.message[0] == r.message[2] == ""
     ref = solve_rk4gl(asm, prep.take(np.array([0])), f[:1], a[:1], RK4GLSettings(points_per_period=32))
     assert np.isclose(r.K[0], ref.K[0], rtol=1e-12)
     # not converged within max_periods
     r2 = solve_rk4gl(asm, prep.take(np.array([0, 2])), f[[0, 2]], a[[0, 2]],
                      RK4GLSettings(points_per_period=32, max_periods=2, tolerance=1e-12))
     assert not r2.converged.any() and np.all(np.isnan(r2.K))
-    assert all("no steady state within 2 periods" in s for s in r2.reason)
-    assert np.all(r2.periods == 2)
+    assert all("no steady state within 2 periods" in s for s in r2.message)
+    assert np.all(r2.diagnostics["periods"] == 2)
 
 
 def test_traces_of_the_last_period():
@@ -231,7 +231,7 @@ def test_traces_of_the_last_period():
     assert tr["F_T"].shape == (2, N) and np.all(np.isfinite(tr["F_T"]))
     # F_T is the sum of the forces at the excitation node with their signs
     els = asm.network.elements
-    tot = sum(s * tr[f"force[{els[i].name}]"] for i, s in _excitation_signs(asm).items())
+    tot = sum(s * tr[f"force[{els[i].name}]"] for i, s in asm.layout.excitation_signs().items())
     np.testing.assert_allclose(tot, tr["F_T"], rtol=1e-9, atol=1e-9 * np.abs(tr["F_T"]).max())
     np.testing.assert_allclose(tr["x"], (a[:, None] / 2) * np.sin(2 * np.pi * np.arange(N) / N), atol=1e-15)
 
@@ -260,7 +260,7 @@ def test_fast_equals_reference_more_rows(name):
     s = RK4GLSettings(points_per_period=128)
     r = solve_rk4gl(asm, prep, f, a, s)
     ref = solve_reference(asm, prep, f, a, s)
-    np.testing.assert_array_equal(r.periods, ref.periods)
+    np.testing.assert_array_equal(r.diagnostics["periods"], ref.diagnostics["periods"])
     assert np.max(np.abs(r.K / ref.K - 1)) < 1e-9
 
 
@@ -271,7 +271,7 @@ def test_newton_path_equals_block_path():
     r = solve_rk4gl(asm, prep, f, a, RK4GLSettings(**s))
     rn = solve_rk4gl(asm, prep, f, a, RK4GLSettings(algebraic="newton", **s))
     assert asm.stepper(prep, newton=True).fallback
-    np.testing.assert_array_equal(r.periods, rn.periods)
+    np.testing.assert_array_equal(r.diagnostics["periods"], rn.diagnostics["periods"])
     assert np.max(np.abs(r.K / rn.K - 1)) < 1e-9
 
 
@@ -297,7 +297,7 @@ def test_network_without_algebraic_unknowns():
     """Only the excitation node: no unknowns, the viscous damper reads the excitation velocity."""
     m = _model_from_text(RUBBER_ONLY)
     asm, prep, f, a = _batch(m, [1e-3, 1e-3], [4.0, 25.0])
-    assert asm.m == 0 and asm.stepper(prep).fallback == ""
+    assert asm.layout.m == 0 and asm.stepper(prep).fallback == ""
     s = RK4GLSettings(points_per_period=128)
     r = solve_rk4gl(asm, prep, f, a, s)
     ref = solve_reference(asm, prep, f, a, s)
@@ -315,5 +315,5 @@ def test_fallback_stepper_equals_block_stepper(monkeypatch):
     monkeypatch.setattr(type(asm), "block_plan", lambda self, prep: None)
     assert asm.stepper(prep).fallback.startswith("equations structurally singular")
     r2 = solve_rk4gl(asm, prep, f, a, s)
-    np.testing.assert_array_equal(r.periods, r2.periods)
+    np.testing.assert_array_equal(r.diagnostics["periods"], r2.diagnostics["periods"])
     assert np.max(np.abs(r.K / r2.K - 1)) < 1e-9

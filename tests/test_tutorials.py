@@ -145,7 +145,7 @@ def test_tutorial_model_file_is_valid():
     from bushframe.model import load_model
 
     m = load_model(TUT / "IV-1-dual-track.yaml")
-    assert "q[track2_inertance]" in m.assembly().state_names
+    assert "q[track2_inertance]" in m.assembly().layout.state_names
 
 
 def test_decoupler_orifice_between_the_chambers(tmp_path):

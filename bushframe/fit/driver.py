@@ -10,8 +10,8 @@ import numpy as np
 from ..errors import InputError
 from ..model import Model
 from ..parameters import amplitude_key
-from ..sweep import VAPOUR_PRESSURE_PA
-from .evaluator import FIT_METHODS, Evaluator, default_method, default_settings, hb_available
+from ..solvers import get_solver
+from .evaluator import Evaluator, default_method, default_settings
 from .problem import _Problem, _scaling, _table_weights, _used_parameters, resolve_vary
 from .result import (FitParameter, FitResult, PerAmplitudeFit, _distinct, _uncertainty, rms_by_amplitude,
                      static_stiffness)
@@ -128,12 +128,7 @@ def _check_method(method: str, final_jacobian: str) -> None:
     """Raise on an unknown final Jacobian or method, or on ``hb`` when it cannot be imported."""
     if final_jacobian not in ("central", "last"):
         raise ValueError(f"final_jacobian must be 'central' or 'last', got {final_jacobian!r}")
-    if method not in FIT_METHODS:
-        raise InputError(f"unknown method {method!r}", file="command line",
-                         hint=f"choose one of {', '.join(FIT_METHODS)}")
-    if method == "hb" and not hb_available():
-        raise InputError("method 'hb' is not available: bushframe.solvers.hb cannot be imported",
-                         file="command line", hint="use --method rk4gl (slower) or update bushframe")
+    get_solver(method)   # InputError naming the installed solvers, PluginError if it does not load
 
 
 def _free_parameters(model: Model, vary) -> list[str]:
@@ -148,11 +143,11 @@ def _free_parameters(model: Model, vary) -> list[str]:
 
 
 def _check_settings(method, settings) -> None:
-    if settings is None or method == "tf":
+    if settings is None:
         return
-    want = "RK4GLSettings" if method == "rk4gl" else "HBSettings"
-    if type(settings).__name__ != want:
-        raise TypeError(f"method {method!r} takes {want}, got {type(settings).__name__}")
+    want = get_solver(method).Settings
+    if not isinstance(settings, want):
+        raise TypeError(f"method {method!r} takes {want.__name__}, got {type(settings).__name__}")
 
 
 def _select_amplitudes(data, amplitudes):
@@ -267,7 +262,8 @@ def _fitted_keys(model, data, free, method, amp, notes: list[str]) -> list[str]:
 
 def _diff_steps(method: str, warm_start: bool, diff_step: float | None) -> tuple[float, float]:
     """Finite-difference steps (LM Jacobian, final central Jacobian) in scaled units."""
-    h_lm, h_final = _DIFF_STEPS_HB_COLD if method == "hb" and not warm_start else _DIFF_STEPS[method]
+    h_lm, h_final = (_DIFF_STEPS_HB_COLD if method == "hb" and not warm_start
+                     else _DIFF_STEPS.get(method, _DIFF_STEPS["rk4gl"]))
     if diff_step is not None:
         h_lm, h_final = diff_step, max(diff_step, h_final)
     return h_lm, h_final
@@ -333,11 +329,12 @@ def _bound_notes(keys, x, at_bound) -> list[str]:
 
 def _cavitation_notes(model, amp, ok_fit, pmin_fit) -> list[str]:
     """A note when an absolute-pressure model falls below the vapour pressure at a fitted point."""
-    if model.pressure_datum == "absolute" and np.any(ok_fit & (pmin_fit < VAPOUR_PRESSURE_PA)):
-        low = ok_fit & (pmin_fit < VAPOUR_PRESSURE_PA)
+    vapour = model.vapour_pressure_pa
+    if model.pressure_datum == "absolute" and np.any(ok_fit & (pmin_fit < vapour)):
+        low = ok_fit & (pmin_fit < vapour)
         amps_low = ", ".join(amplitude_key(a) for a in _distinct(amp[low]))
         return [f"cavitation: at {int(low.sum())} fitted point(s) ({amps_low}) the chamber absolute pressure "
-                f"falls below the vapour pressure {VAPOUR_PRESSURE_PA / 1e3:g} kPa (lowest "
+                f"falls below the vapour pressure {vapour / 1e3:g} kPa (lowest "
                 f"{np.nanmin(pmin_fit[low]) / 1e3:.3g} kPa); the model has no cavitation"]
     return []
 
@@ -347,11 +344,10 @@ def _solver_settings_record(method: str, settings, prob: _Problem, ev: Evaluator
     record: dict = {}
     if method == "rk4gl":
         record.update(points_per_period=settings.points_per_period, max_periods=settings.max_periods,
-                    tolerance=settings.tolerance, history=settings.history)
-    if method == "hb" and settings is not None:
-        from dataclasses import asdict  # noqa: PLC0415
-
-        record["hb_settings"] = asdict(settings)
+                      tolerance=settings.tolerance, history=settings.history)
+    elif method != "tf" and settings is not None:
+        record[f"{method}_settings"] = settings.as_dict()
+    if ev.warm_solver is not None:
         record["warm_start_jacobian"] = prob.warm
         record["warm_start_rows"] = ev.n_warm
         record["warm_start_fallbacks"] = ev.n_warm_fallback

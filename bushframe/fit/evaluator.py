@@ -1,9 +1,9 @@
 """Batched evaluation of a model at the measured points for many parameter sets.
 
 :class:`Evaluator` stacks the rows (parameter set x measured point) of several
-parameter sets into one solver call: :meth:`Assembly.stiffness` for ``tf``,
-``solve_rk4gl`` for ``rk4gl``, ``solve_hb`` for ``hb`` (optionally
-warm-started from a base evaluation's harmonic-balance state).
+parameter sets into one solver call through the solver contract
+(:mod:`bushframe.solvers`); with ``hb`` the rows can be warm-started from a
+base evaluation's harmonic-balance state.
 """
 from __future__ import annotations
 
@@ -13,22 +13,28 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import BushframeError, InputError, NetworkError
+from ..errors import BushframeError, NetworkError
 from ..model import Model
 from ..parameters import Parameters
-from ..solvers.rk4gl import RK4GLSettings, solve_rk4gl
-from ..sweep import rk4_refusal
+from ..solvers import Capability, Reason, Solver, SteadyState, available, get_solver
 
-__all__ = ["FIT_METHODS", "EvalBatch", "Evaluator", "hb_available", "default_method", "default_settings"]
+__all__ = ["FIT_METHODS", "EvalBatch", "Evaluator", "hb_available", "default_method", "default_settings",
+           "fit_methods"]
 
+#: The built-in methods the fitter is tuned for (any installed solver may be used).
 FIT_METHODS = ("tf", "rk4gl", "hb")
 
 
+def fit_methods() -> list[str]:
+    """Every installed solver the fitter can evaluate with."""
+    return available()
+
+
 def hb_available() -> bool:
-    """Whether the harmonic-balance solver ``bushframe.solvers.hb`` can be imported."""
+    """Whether the harmonic-balance solver is installed and imports."""
     try:
-        from ..solvers.hb import solve_hb  # noqa: F401, PLC0415
-    except ImportError:
+        get_solver("hb")
+    except BushframeError:
         return False
     return True
 
@@ -43,22 +49,21 @@ def default_method(model: Model) -> str:
 def default_settings(model: Model, method: str):
     """Solver settings for fitting with ``method``.
 
-    rk4gl: :class:`RK4GLSettings` with ``N_h = 64`` points per period (|K|
-    within about 0.1 % of ``N_h = 512`` for the paper's models up to 50 Hz)
-    and a steady-state tolerance of 1e-5, so that finite differences are not
-    swamped by the transient residue. hb: ``HBSettings(k_tol=1e-4)`` (K
-    resolved to 1e-4 between harmonic counts; the finite-difference steps are
-    chosen accordingly). tf: None.
+    rk4gl: ``N_h = 64`` points per period (|K| within about 0.1 % of
+    ``N_h = 512`` for the paper's models up to 50 Hz) and a steady-state
+    tolerance of 1e-5, so that finite differences are not swamped by the
+    transient residue. hb: ``k_tol = 1e-4`` (K resolved to 1e-4 between
+    harmonic counts; the finite-difference steps are chosen accordingly).
+    Any other solver: its settings from the model file.
     """
+    cls = get_solver(method)
     opts = model.solver_options
-    if method == "tf":
-        return None
     if method == "hb":
-        from ..solvers.hb import HBSettings  # noqa: PLC0415
-
-        return HBSettings(k_tol=1e-4)
-    return RK4GLSettings(points_per_period=64, max_periods=max(int(opts.get("max_periods", 400)), 400),
-                         tolerance=1e-5, history=opts.get("history"))
+        return cls.Settings(k_tol=1e-4)
+    if method == "rk4gl":
+        return cls.Settings(points_per_period=64, max_periods=max(int(opts.get("max_periods", 400)), 400),
+                            tolerance=1e-5, history=opts.get("history"))
+    return cls.settings_from_model(opts, origin=model.path)
 
 
 @dataclass
@@ -95,25 +100,26 @@ class Evaluator:
     model : Model
     amplitude_m, frequency_hz : array_like (n,)
         Peak-to-peak amplitude [m] and frequency [Hz] of every point.
-    method : {"tf", "rk4gl", "hb"}
-    settings : RK4GLSettings or HBSettings, optional
-        Solver settings of ``method`` (unused by tf); default :func:`default_settings`.
+    method : str
+        An installed solver (``tf``, ``rk4gl``, ``hb``, ...).
+    settings : SolverSettings, optional
+        Settings of that solver; default :func:`default_settings`.
     """
 
     def __init__(self, model: Model, amplitude_m, frequency_hz, method: str,
                  settings=None):
-        if method not in FIT_METHODS:
-            raise InputError(f"unknown method {method!r}", file="command line",
-                             hint=f"choose one of {', '.join(FIT_METHODS)}")
-        if method == "hb" and not hb_available():
-            raise InputError("method 'hb' is not available: bushframe.solvers.hb cannot be imported",
-                             file="command line", hint="use --method rk4gl")
+        cls = get_solver(method)
+        self.solver: Solver = cls(settings if settings is not None else default_settings(model, method))
+        #: the same solver for warm-started Jacobian rows: Newton at the given (H, M), no refinement
+        self.warm_solver: Solver | None = None
+        if self.solver.supports(Capability.WARM_START):
+            self.warm_solver = cls(self.solver.settings.replace(warm_refine=False, warm_fallback=True))
         self.model = model
         self.asm = model.assembly()
         self.amp = np.asarray(amplitude_m, dtype=float)
         self.freq = np.asarray(frequency_hz, dtype=float)
         self.method = method
-        self.settings = settings if settings is not None else default_settings(model, method)
+        self.settings = self.solver.settings
         self.base = model.parameters
         self.base_values = self.base.evaluate(self.amp)
         self.n_sets = 0      #: parameter sets evaluated so far
@@ -155,24 +161,24 @@ class Evaluator:
             Per set, the points to evaluate (default all); the others are
             returned with ``ok = False`` and reason ``'not evaluated'``.
         start : HBStart, optional
-            hb only: a harmonic-balance state per point (``n`` rows, e.g.
+            Solvers with warm starts (hb): a state per point (``n`` rows, e.g.
             ``EvalBatch.state[0]`` of a base set). Every set's rows are then
             solved by Newton from their point's state at its harmonics and
-            instants, without refinement (``solve_hb(..., refine=False)``);
-            points without a state, and those whose warm Newton iteration
-            fails, are solved cold with full refinement.
+            instants, without refinement (``warm_refine=False``); points
+            without a state, and those whose warm Newton iteration fails, are
+            solved cold with full refinement.
         """
         P, n = len(sets), self.n
         K = np.zeros((P, n), dtype=complex)
         ok = np.zeros((P, n), dtype=bool)
         reason = np.full((P, n), "not evaluated", dtype=object)
         pmin = np.full((P, n), np.nan)
-        if start is not None and self.method != "hb":
-            raise ValueError(f"a warm start applies to method 'hb' only, not {self.method!r}")
+        if start is not None and self.warm_solver is None:
+            raise ValueError(f"method {self.method!r} takes no warm start")
         if start is not None and len(start) != n:
             raise ValueError(f"start has {len(start)} rows, the evaluator {n} points")
         state = None
-        if self.method == "hb":
+        if self.warm_solver is not None:
             from ..solvers.hb import HBStart  # noqa: PLC0415
 
             state = [HBStart.empty(n) for _ in range(P)]
@@ -199,11 +205,10 @@ class Evaluator:
             amp = np.concatenate([self.amp[idx[i]] for i in good])
             freq = np.concatenate([self.freq[idx[i]] for i in good])
             self._batch_state = None
-            if start is None:
-                Kf, okf, rf, pf = self._solve(prep, amp, freq)
-            else:
-                rows_start = start.take(np.concatenate([idx[i] for i in good]))
-                Kf, okf, rf, pf = self._solve(prep, amp, freq, start=rows_start)
+            rows_start = None if start is None else start.take(np.concatenate([idx[i] for i in good]))
+            res = self._solve(prep, amp, freq, start=rows_start)
+            Kf, okf, rf = res.K, res.converged, res.message
+            pf = res.diagnostics.get("min_pressure_pa", np.full(len(res), np.nan))
             bstate, self._batch_state = self._batch_state, None
             off = 0
             for i in good:
@@ -228,68 +233,36 @@ class Evaluator:
         stacked = {k: np.concatenate([v[k][i] for v, i in zip(vals, idx)]) for k in vals[0]}
         return self.asm.prepare(stacked, int(sum(i.size for i in idx)))
 
-    def _solve(self, prep, amp: np.ndarray, freq: np.ndarray, start=None):
-        """K [N/m], ok, reason and minimum pressure [Pa] of every row of one batch (rows: set x point).
+    def _solve(self, prep, amp: np.ndarray, freq: np.ndarray, start=None) -> SteadyState:
+        """The :class:`SteadyState` of every row of one batch (rows: set x point), through the solver contract.
 
-        hb: ``start`` (an HBStart aligned with the rows) warm-starts the rows
-        that have a state, without refinement; the batch's final states are
-        left in ``self._batch_state``.
+        ``start`` (a warm-start state aligned with the rows) warm-starts the
+        rows that have one, without refinement; the batch's final states are
+        left in ``self._batch_state``. A network error (no consistent rest
+        state for some set) fails every row with its message.
         """
         B = amp.size
         t0 = time.perf_counter()
-        reason = np.full(B, "", dtype=object)
-        pmin = np.full(B, np.nan)
         try:
-            if self.method == "tf":
-                with np.errstate(all="ignore"):
-                    try:
-                        K = self.asm.stiffness(prep, 2j * np.pi * freq)
-                    except np.linalg.LinAlgError:
-                        K = np.full(B, np.nan + 0j)
-                ok = np.isfinite(K)
-                reason[~ok] = "singular linear system"
-            elif self.method == "rk4gl":
-                with np.errstate(all="ignore"):
-                    res = solve_rk4gl(self.asm, prep, freq, amp, self.settings)
-                K, ok = res.K, np.asarray(res.converged, dtype=bool)
-                reason[:] = np.asarray(res.reason, dtype=object)
-                if res.min_pressure is not None:
-                    pmin[:] = res.min_pressure
-                # as the sweep does: a step far beyond RK4's stability limit gives no trustworthy K
-                refuse, why = rk4_refusal(self.asm, prep, freq, self.settings)
-                ok = ok & ~refuse
-                reason[refuse] = why[refuse]
+            if start is None:
+                res = self.solver.solve(self.asm, prep, freq, amp)
             else:
-                from ..solvers.hb import solve_hb  # noqa: PLC0415
-
-                with np.errstate(all="ignore"):
-                    if start is None:
-                        res = solve_hb(self.asm, prep, freq, amp, settings=self.settings)
-                    else:
-                        res = solve_hb(self.asm, prep, freq, amp, settings=self.settings, start=start,
-                                       refine=False, fallback=True)
-                self._batch_state = getattr(res, "state", None)
-                if start is not None:
-                    has = start.has
-                    self.n_warm += int(np.count_nonzero(has))
-                    self.n_warm_fallback += int(np.count_nonzero(has & ~res.diagnostics["warm_start"]))
-                K, ok = np.asarray(res.K), np.asarray(res.converged, dtype=bool)
-                diag = getattr(res, "diagnostics", None) or {}
-                if diag.get("reason") is not None:
-                    reason[:] = np.asarray(diag["reason"], dtype=object)
-                if diag.get("min_pressure_pa") is not None:
-                    pmin[:] = diag["min_pressure_pa"]
-                reason[~ok & (reason == "")] = "harmonic balance did not converge"
+                res = self.warm_solver.solve(self.asm, prep, freq, amp, start=start)
         except NetworkError as exc:   # e.g. no consistent rest state for some set
-            K = np.full(B, np.nan + 0j)
-            ok = np.zeros(B, dtype=bool)
-            reason[:] = _first_line(exc)
+            res = SteadyState(self.method, np.full(B, np.nan + 0j), np.zeros(B, dtype=bool),
+                              np.full(B, int(Reason.INADMISSIBLE)), [_first_line(exc)] * B)
+        self._batch_state = res.state
+        if start is not None and "warm_start" in res.diagnostics:
+            has = start.has
+            self.n_warm += int(np.count_nonzero(has))
+            self.n_warm_fallback += int(np.count_nonzero(has & ~res.diagnostics["warm_start"]))
         self.solver_time += time.perf_counter() - t0
         self.n_batches += 1
-        K = np.asarray(K, dtype=complex)
-        ok = ok & np.isfinite(K)
-        reason[ok] = ""
-        return K, ok, reason, pmin
+        bad = ~res.converged & (res.message == "")
+        res.message[bad] = f"{self.method} did not converge"
+        res.fail(res.converged & ~np.isfinite(res.K), Reason.NON_FINITE, "non-finite stiffness")
+        res.message[res.converged] = ""
+        return res
 
 
 def _first_line(exc: Exception) -> str:

@@ -195,7 +195,8 @@ class _Problem:
         self.affected: list = [None] * len(scl.keys)
         self.cache: tuple | None = None
         #: hb: warm-start the Jacobian's perturbed sets from the base evaluation's state
-        self.warm = (ev.method == "hb") if warm_start is None else bool(warm_start and ev.method == "hb")
+        warmable = ev.warm_solver is not None
+        self.warm = warmable if warm_start is None else bool(warm_start and warmable)
         #: hb: HBStart of the points at ``cache[0]`` (None otherwise)
         self.cache_state = None
         self.nfev = 0

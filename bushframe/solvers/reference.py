@@ -19,17 +19,19 @@ import numpy as np
 
 from ..assembler import Assembly, Prepared
 from ..gl import DirectHistory
-from .rk4gl import RK4GLSettings, TimeResult, dft_first_harmonic, truncation_estimate
+from .base import COMMON_DIAGNOSTICS, Capability, Reason, Solver, SteadyState
+from .rk4gl import RK4GLSettings, truncation_estimate
+from .rk4gl.solver import RK4GLSolver
 
-__all__ = ["solve_reference"]
+__all__ = ["solve_reference", "ReferenceSolver"]
 
 
 def _solve_row(asm: Assembly, prep: Prepared, f: float, a_pp: float, st: RK4GLSettings) -> dict:
     """One row: march from rest until the steady-state test passes."""
     N = int(st.points_per_period)
     els = asm.network.elements
-    fpos = [asm.frac_pos[i] for i in asm.frac]
-    alphas = [float(prep.eparams[i][type(els[i].element).fractional][0]) for i in asm.frac]
+    fpos = [asm.layout.frac_position[i] for i in asm.layout.frac]
+    alphas = [float(prep.eparams[i][type(els[i].element).fractional][0]) for i in asm.layout.frac]
     h = 1.0 / (f * N)
     w = 2 * np.pi * f
     half = a_pp / 2
@@ -58,35 +60,35 @@ def _solve_row(asm: Assembly, prep: Prepared, f: float, a_pp: float, st: RK4GLSe
             ph4 = 2 * np.pi * ((k + 1) % N) / N
             x4, v4 = np.array([half * np.sin(ph4)]), np.array([half * w * np.cos(ph4)])
             # stage 1: history T(n) ending at t_n; T(n+1) once u[n] is known
-            u = asm.element_displacements(z, x1)[:, fpos]
+            u = asm.layout.element_displacements(z, x1)[:, fpos]
             T_new = [hist[j].push(u[:, j]) for j in range(len(alphas))]
-            d = {i: cf[j] * (u[:, j] + T[j]) for j, i in enumerate(asm.frac)}
+            d = {i: cf[j] * (u[:, j] + T[j]) for j, i in enumerate(asm.layout.frac)}
             umax, umin, usum = np.maximum(umax, u[0]), np.minimum(umin, u[0]), usum + u[0]
             dmax = np.maximum(dmax, np.abs([u[0, j] + T[j][0] for j in range(nf)]))
             y, ok, (F, Rm) = asm.solve(prep, z, x1, v1, d, y, forces=True)
             bad |= not ok[0]
             FT[k] = Rm[0, 1]
-            P = asm.pressures(y)
-            if asm.nh_all > 1:
+            P = asm.layout.pressures(y)
+            if asm.layout.n_hyd_nodes > 1:
                 pmin = min(pmin, P[0, 1:].min())
             k1 = asm.derivatives(prep, z, y, x1, v1, d)
             # stages 2 and 3: half-step history (T(n) + T(n+1)) / 2
             zs = z + 0.5 * h * k1
-            u = asm.element_displacements(zs, x2)[:, fpos]
-            d = {i: cf[j] * (u[:, j] + 0.5 * (T[j] + T_new[j])) for j, i in enumerate(asm.frac)}
+            u = asm.layout.element_displacements(zs, x2)[:, fpos]
+            d = {i: cf[j] * (u[:, j] + 0.5 * (T[j] + T_new[j])) for j, i in enumerate(asm.layout.frac)}
             y2, ok, _ = asm.solve(prep, zs, x2, v2, d, y)
             bad |= not ok[0]
             k2 = asm.derivatives(prep, zs, y2, x2, v2, d)
             zs = z + 0.5 * h * k2
-            u = asm.element_displacements(zs, x2)[:, fpos]
-            d = {i: cf[j] * (u[:, j] + 0.5 * (T[j] + T_new[j])) for j, i in enumerate(asm.frac)}
+            u = asm.layout.element_displacements(zs, x2)[:, fpos]
+            d = {i: cf[j] * (u[:, j] + 0.5 * (T[j] + T_new[j])) for j, i in enumerate(asm.layout.frac)}
             y3, ok, _ = asm.solve(prep, zs, x2, v2, d, y2)
             bad |= not ok[0]
             k3 = asm.derivatives(prep, zs, y3, x2, v2, d)
             # stage 4: history T(n+1) ending at t_n + h
             zs = z + h * k3
-            u = asm.element_displacements(zs, x4)[:, fpos]
-            d = {i: cf[j] * (u[:, j] + T_new[j]) for j, i in enumerate(asm.frac)}
+            u = asm.layout.element_displacements(zs, x4)[:, fpos]
+            d = {i: cf[j] * (u[:, j] + T_new[j]) for j, i in enumerate(asm.layout.frac)}
             y4, ok, _ = asm.solve(prep, zs, x4, v4, d, y3)
             bad |= not ok[0]
             k4 = asm.derivatives(prep, zs, y4, x4, v4, d)
@@ -119,7 +121,7 @@ def _solve_row(asm: Assembly, prep: Prepared, f: float, a_pp: float, st: RK4GLSe
 
 
 def solve_reference(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m,
-                    settings: RK4GLSettings | None = None, progress=None) -> TimeResult:
+                    settings: RK4GLSettings | None = None, progress=None) -> SteadyState:
     """Steady state and dynamic stiffness of every row, one row at a time.
 
     Same arguments and result as :func:`~bushframe.solvers.rk4gl.solve_rk4gl`
@@ -136,17 +138,36 @@ def solve_reference(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m,
         if progress is not None:
             progress(b + 1, B)
     steps = [r["steps"] for r in res]
-    return TimeResult(
-        K=np.array([r["K"] for r in res], dtype=complex),
-        converged=np.array([r["converged"] for r in res], dtype=bool),
-        periods=np.array([r["periods"] for r in res], dtype=int),
-        change=np.array([r["change"] for r in res], dtype=float),
-        min_pressure=np.array([r["pmin"] for r in res], dtype=float),
-        reason=[r["reason"] for r in res],
-        harmonics=np.array([r["harm"] for r in res]).reshape(B, 4),
-        traces=None,
-        steps=max(steps, default=0),
-        truncation_error=np.array([r["trunc"] for r in res], dtype=float),
-        row_steps=int(sum(steps)),
-        engine="DirectHistory" if asm.frac else "",
-    )
+    conv = np.array([r["converged"] for r in res], dtype=bool)
+    code = np.array([Reason.OK if r["converged"] else (Reason.DIVERGED if r["reason"].startswith("diverged")
+                                                       else Reason.NOT_CONVERGED) for r in res])
+    diag = {"periods": np.array([r["periods"] for r in res], dtype=int),
+            "change": np.array([r["change"] for r in res], dtype=float),
+            "min_pressure_pa": np.array([r["pmin"] for r in res], dtype=float),
+            "harmonic_ratio_2_5": np.array([r["harm"] for r in res]).reshape(B, 4),
+            "history_truncation_error": np.array([r["trunc"] for r in res], dtype=float)}
+    stats = {"steps": max(steps, default=0), "row_steps": int(sum(steps)),
+             "history_engine": "DirectHistory" if asm.layout.frac else ""}
+    return SteadyState("reference", np.array([r["K"] for r in res], dtype=complex), conv, code,
+                       [r["reason"] for r in res], diagnostics=diag, stats=stats, settings=st)
+
+
+class ReferenceSolver(Solver):
+    """The paper's RK4/GL algorithm one row at a time (the baseline of the fast solvers).
+
+    Slow on purpose (about 4 s per row of IV-1 at N_h = 512): for checks and
+    benchmarks. Takes the same :class:`~bushframe.solvers.rk4gl.RK4GLSettings`
+    and model-file keys as ``rk4gl``.
+    """
+
+    name = "reference"
+    summary = "the paper's RK4/GL algorithm one row at a time, direct GL sums (slow; for checks)"
+    Settings = RK4GLSettings
+    capabilities = frozenset({Capability.NONLINEAR, Capability.HARMONICS})
+    diagnostics = COMMON_DIAGNOSTICS
+    settings_from_model = classmethod(RK4GLSolver.settings_from_model.__func__)
+    memory_per_row = RK4GLSolver.memory_per_row
+
+    def solve(self, asm, prep, freq_hz, amp_pp_m, *, progress=None, start=None, sensitivities=None) -> SteadyState:
+        with np.errstate(all="ignore"):
+            return solve_reference(asm, prep, freq_hz, amp_pp_m, self.settings, progress=progress)

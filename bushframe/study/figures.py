@@ -14,7 +14,8 @@ import numpy as np
 from ..errors import InputError
 from ..fit import Evaluator, PerAmplitudeFit
 from ..model import Model
-from ..solvers.rk4gl import RK4GLSettings, dft_first_harmonic, solve_rk4gl
+from ..solvers import get_solver
+from ..solvers.rk4gl import RK4GLSettings, dft_first_harmonic
 from .options import StudyRun
 
 __all__ = ["save", "curve_from_fit", "curve_from_points", "save_spectra", "linear_fit_curves", "iv1_traces",
@@ -136,10 +137,10 @@ def _traces(model: Model, amp, freq, n_h: int):
     amp = np.asarray(amp, float)
     freq = np.asarray(freq, float)
     prep = asm.prepare(model.parameters.evaluate(amp), amp.size)
-    st = RK4GLSettings(points_per_period=n_h, max_periods=400, tolerance=1e-4, traces=True)
-    res = solve_rk4gl(asm, prep, freq, amp, st)
+    solver = get_solver("rk4gl")(RK4GLSettings(points_per_period=n_h, max_periods=400, tolerance=1e-4, traces=True))
+    res = solver.solve(asm, prep, freq, amp)
     if not np.all(res.converged):
-        bad = [f"{a * 1e3:g} mm {f:g} Hz: {r}" for a, f, r, c in zip(amp, freq, res.reason, res.converged) if not c]
+        bad = [f"{a * 1e3:g} mm {f:g} Hz: {r}" for a, f, r, c in zip(amp, freq, res.message, res.converged) if not c]
         raise InputError(f"time traces of model {model.name} did not reach a steady state: {'; '.join(bad)}",
                          file=model.path)
     return res
@@ -236,7 +237,7 @@ def iv1_traces(run: StudyRun) -> None:
     traces = res.traces
     F_rubber, F_fluid = _force_split(fitted_iv1, traces)
     save(run, "fig5", "fig05_time_traces_IV-1.png", _forces_figure(traces, F_rubber, F_fluid))
-    run.harmonics = res.harmonics[0]
+    run.harmonics = res.diagnostics["harmonic_ratio_2_5"][0]
     wall, damping = _wall_damping(fitted_iv1)
     save(run, "fig10", "fig10_chamber_damping_IV-1.png", _chamber_damping_figure(traces, wall, damping))
     run.timings["IV-1 time traces (rk4gl)"] = time.perf_counter() - t0

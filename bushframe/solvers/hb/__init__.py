@@ -67,7 +67,7 @@ sub-steps when needed.
 
 Warm starts
 -----------
-Every converged row hands back its final state (:attr:`HBResult.state`, an
+Every converged row hands back its final state (:attr:`SteadyState.state`, an
 :class:`HBStart`: the state coefficients ``Z``, the algebraic unknowns ``Y``
 at the instants and the ``(H, M)`` they belong to). ``solve_hb(...,
 start=state)`` starts those rows' damped Newton iteration from it at the
@@ -85,6 +85,7 @@ cold (``fallback=True``).
 from __future__ import annotations
 
 from .driver import solve_hb
-from .settings import HBResult, HBSettings, HBStart
+from .settings import HBSettings, HBStart
+from .solver import HarmonicBalanceSolver
 
-__all__ = ["HBSettings", "HBResult", "HBStart", "solve_hb"]
+__all__ = ["HBSettings", "HBStart", "HarmonicBalanceSolver", "solve_hb"]

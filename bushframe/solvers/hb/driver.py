@@ -7,11 +7,13 @@ import numpy as np
 
 from ...assembler import Assembly, Prepared
 from ...errors import SolverInterrupted
+from ..base import Reason, SteadyState
+from ..diagnostics import apply_diagnoses, diagnosed_elements
 from .fourier import _resample
 from .ladder import _Ladder
 from .linalg import _blas_threads
-from .settings import HBResult, HBSettings, HBStart
-from .solver import _HB
+from .machinery import _HB
+from .settings import HBSettings, HBStart
 from .structure import _Rows, _Structure
 
 #: default instants per period of the traces
@@ -19,8 +21,8 @@ _TRACE_POINTS = 256
 
 
 def solve_hb(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSettings | None = None,
-             progress=None, start: HBStart | None = None, refine: bool = True,
-             fallback: bool = True) -> HBResult:
+             progress=None, start: HBStart | None = None, refine: bool | None = None,
+             fallback: bool | None = None) -> SteadyState:
     """Periodic steady state and dynamic stiffness of every row by harmonic balance.
 
     Parameters
@@ -40,35 +42,40 @@ def solve_hb(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSetti
     start : HBStart, optional
         Warm start, aligned with the rows (``len(start) == B``): a row with a
         state runs damped Newton from its ``Z``, ``Y`` at its ``(H, M)``
-        (typically :attr:`HBResult.state` of the same points at nearby
+        (typically :attr:`SteadyState.state` of the same points at nearby
         parameters); rows without one start from the linear response.
-    refine : bool
+    refine : bool, optional
         Warm-started rows continue the refinement ladder from their
         ``(H, M)`` until ``K`` settles to ``k_tol`` (True), or stop as soon as
         Newton converges there (False: converged iff Newton converges,
-        ``K`` of that discretisation, ``k_change`` NaN). Cold rows always refine.
-    fallback : bool
+        ``K`` of that discretisation, ``k_change`` NaN). Cold rows always
+        refine. Default ``settings.warm_refine``.
+    fallback : bool, optional
         A warm-started row whose Newton iteration fails restarts from the
         linear response with the full refinement ladder (True), else it is
-        reported as not converged.
+        reported as not converged. Default ``settings.warm_fallback``.
 
     Returns
     -------
-    HBResult
-        ``K`` [N/m] (NaN where not converged), ``converged``, per-row
-        ``diagnostics``, ``settings``, the final ``state`` of the converged
-        rows and, on request, ``traces``.
+    SteadyState
+        ``K`` [N/m] (NaN where not converged), ``converged``, reason codes
+        and messages, per-row ``diagnostics`` (see
+        :class:`~bushframe.solvers.hb.HarmonicBalanceSolver`), element
+        diagnostics from the converged instants, the final ``state``
+        (:class:`HBStart`) of the converged rows and, on request, ``traces``.
 
     Raises
     ------
     SolverInterrupted
         On Ctrl-C (KeyboardInterrupt, also from ``progress``), carrying the
-        partial :class:`HBResult` (no traces) and the mask of the rows that
+        partial :class:`SteadyState` (no traces) and the mask of the rows that
         had finished.
     ValueError
         A ``start`` whose length or array shapes do not fit the batch.
     """
     settings = settings or HBSettings()
+    refine = settings.warm_refine if refine is None else refine
+    fallback = settings.warm_fallback if fallback is None else fallback
     B = prep.B
     part = int(settings.batch_rows) if settings.batch_rows else B
     if part < 1:
@@ -81,7 +88,7 @@ def solve_hb(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSetti
         if start is not None and len(start) != B:
             raise ValueError(f"start has {len(start)} rows, the batch {B}")
         t0 = time.perf_counter()
-        parts: list[HBResult] = []
+        parts: list[SteadyState] = []
         spans = [np.arange(a, min(B, a + part)) for a in range(0, B, part)]
         for k, idx in enumerate(spans):
             off = int(idx[0])
@@ -99,42 +106,22 @@ def solve_hb(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSetti
         return _join_results(parts, t0)
 
 
-def _unsolved_like(template: HBResult, n: int) -> HBResult:
+def _unsolved_like(template: SteadyState, n: int) -> SteadyState:
     """``n`` rows not solved (interrupted before their part started), with the fields of ``template``."""
     diag = {}
     for k, v in template.diagnostics.items():
         v = np.asarray(v)
-        fill = ("interrupted before this point finished" if k == "reason" else
-                np.nan if v.dtype.kind in "fc" else False if v.dtype.kind == "b" else 0)
+        fill = np.nan if v.dtype.kind in "fc" else False if v.dtype.kind == "b" else 0
         diag[k] = np.full((n,) + v.shape[1:], fill, dtype=v.dtype)
-    return HBResult(np.full(n, np.nan + 0j), np.zeros(n, dtype=bool), diag, dict(template.settings), None,
-                    HBStart.empty(n))
+    return SteadyState("hb", np.full(n, np.nan + 0j), np.zeros(n, dtype=bool), np.full(n, int(Reason.INTERRUPTED)),
+                       ["interrupted before this point finished"] * n, diagnostics=diag,
+                       stats=dict(template.stats), settings=template.settings, state=HBStart.empty(n))
 
 
-def _join_results(parts: list, t0: float) -> HBResult:
+def _join_results(parts: list, t0: float) -> SteadyState:
     """The results of consecutive parts of a batch as one (rows in order)."""
-    K = np.concatenate([r.K for r in parts])
-    conv = np.concatenate([r.converged for r in parts])
-    keys = [k for k in parts[0].diagnostics if all(k in r.diagnostics for r in parts)]
-    diag = {k: np.concatenate([np.asarray(r.diagnostics[k]) for r in parts]) for k in keys}
-    sdict = dict(parts[0].settings)
-    sdict["elapsed_s"] = time.perf_counter() - t0
-    traces = None
-    if any(r.traces is not None for r in parts):
-        traces = {}
-        with_tr = [r for r in parts if r.traces is not None]
-        for name, v in with_tr[0].traces.items():
-            if isinstance(v, np.ndarray) and v.ndim >= 1:
-                chunks = []
-                for r in parts:
-                    if r.traces is not None and name in r.traces:
-                        chunks.append(np.asarray(r.traces[name]))
-                    else:
-                        chunks.append(np.full((len(r.K),) + v.shape[1:], np.nan))
-                traces[name] = np.concatenate(chunks)
-            else:
-                traces[name] = v
-    state = None
+    res = SteadyState.concatenate(parts)
+    res.stats["elapsed_s"] = time.perf_counter() - t0
     if any(r.state is not None for r in parts):
         Z: list = []
         Y: list = []
@@ -142,8 +129,8 @@ def _join_results(parts: list, t0: float) -> HBResult:
             part_state = r.state if r.state is not None else HBStart.empty(len(r.K))
             Z += part_state.Z
             Y += part_state.Y
-        state = HBStart(Z, Y)
-    return HBResult(K, conv, diag, sdict, traces, state)
+        res.state = HBStart(Z, Y)
+    return res
 
 
 def _check_start(start: HBStart, B: int, structure: _Structure) -> HBStart:
@@ -171,7 +158,7 @@ def _state_of(final: dict, B: int) -> HBStart:
 
 
 def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSettings, progress,
-           start: HBStart | None = None, refine: bool = True, fallback: bool = True) -> HBResult:
+           start: HBStart | None = None, refine: bool = True, fallback: bool = True) -> SteadyState:
     """:func:`solve_hb` with the settings resolved."""
     t_start = time.perf_counter()
     B = prep.B
@@ -208,7 +195,9 @@ def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSetting
         kept = {b: v for b, v in ladder.final.items() if done[b]}
         raise SolverInterrupted(ladder.result(None, _state_of(kept, B), t_start), done) from None
     traces = _traces(hb, rows_all, ladder.final, freq, settings) if settings.traces else None
-    return ladder.result(traces, _state_of(ladder.final, B), t_start)
+    res = ladder.result(traces, _state_of(ladder.final, B), t_start)
+    _element_diagnostics(hb, rows_all, ladder.final, res)
+    return res
 
 
 def _solve_level(hb: _HB, ladder: _Ladder, rows: _Rows, group: np.ndarray, H: int, M: int, warm: bool,
@@ -297,8 +286,8 @@ def _traces(hb: _HB, rows_all: _Rows, final: dict, freq, settings: HBSettings) -
     els = structure.els
     B = rows_all.R
     N = int(settings.trace_points or _TRACE_POINTS)
-    names = (["t", "x", "F_T"] + [f"force[{els[i].name}]" for i in asm.mech + asm.tr]
-             + [f"p[{n}]" for n in asm.hyd_free] + list(asm.state_names))
+    names = (["t", "x", "F_T"] + [f"force[{els[i].name}]" for i in asm.layout.mech + asm.layout.tr]
+             + [f"p[{n}]" for n in asm.layout.hyd_free] + list(asm.layout.state_names))
     tr = {n: np.full((B, N), np.nan) for n in names}
     groups: dict = {}
     for b, (Zb, Yb) in final.items():
@@ -322,24 +311,43 @@ def _traces(hb: _HB, rows_all: _Rows, final: dict, freq, settings: HBSettings) -
         tr["t"][bs] = np.arange(N)[None, :] / (freq[bs][:, None] * N)
         tr["x"][bs] = xs
         tr["F_T"][bs] = ev["FT"]
-        for k, i in enumerate(asm.mech):
+        for k, i in enumerate(asm.layout.mech):
             tr[f"force[{els[i].name}]"][bs] = F[:, :, k]
-        for t, i in enumerate(asm.tr):
-            tr[f"force[{els[i].name}]"][bs] = rows.prep.areas[:, t, None] * (Pn[:, :, asm.tr_ha[t]]
-                                                                             - Pn[:, :, asm.tr_hb[t]])
-        for k, nm in enumerate(asm.hyd_free):
+        for t, i in enumerate(asm.layout.tr):
+            tr[f"force[{els[i].name}]"][bs] = rows.prep.areas[:, t, None] * (Pn[:, :, asm.layout.tr_ha[t]]
+                                                                             - Pn[:, :, asm.layout.tr_hb[t]])
+        for k, nm in enumerate(asm.layout.hyd_free):
             tr[f"p[{nm}]"][bs] = Pn[:, :, 1 + k]
-        for k, nm in enumerate(asm.state_names):
+        for k, nm in enumerate(asm.layout.state_names):
             tr[nm][bs] = zt[:, :, k]
-    sign = {}
-    for k, i in enumerate(asm.mech):
-        if asm.Dm[k, 1]:
-            sign[els[i].name] = float(asm.Dm[k, 1])
-    for t, i in enumerate(asm.tr):
-        if asm.Dtm[t, 1]:
-            sign[els[i].name] = float(asm.Dtm[t, 1])
-    tr["excitation_contribution"] = sign
+    tr["excitation_contribution"] = {els[i].name: s for i, s in asm.layout.excitation_signs().items()}
     return tr
+
+
+def _element_diagnostics(hb: _HB, rows_all: _Rows, final: dict, res: SteadyState) -> None:
+    """:meth:`Element.diagnose` of the converged rows, from their own M instants (no new solve)."""
+    asm = hb.asm
+    diagnosed = diagnosed_elements(asm.network)
+    if not diagnosed or not final:
+        return
+    lay = asm.layout
+    groups: dict = {}
+    for b, (Zb, Yb) in final.items():
+        groups.setdefault((Zb.shape[-1], Yb.shape[0]), []).append(b)
+    for (N1, M), bs in groups.items():
+        bs = np.array(sorted(bs))
+        H = (N1 - 1) // 2
+        rows = rows_all.take(bs)
+        Z = np.stack([final[b][0] for b in bs])
+        Y = np.stack([final[b][1] for b in bs])
+        ev = hb.evaluate(rows, Z, Y, H, jac=False, full=True)
+        n = len(bs)
+        xs, vs = hb.excitation(rows, M)
+        z = np.moveaxis(ev["z"].reshape(n, M, -1), -1, 0)          # (n_states, n, M)
+        y = np.moveaxis(Y, -1, 0)                                   # (m, n, M)
+        F = np.moveaxis(ev["F"].reshape(n, M, -1), -1, 0)           # (n_mech, n, M)
+        signals = {i: lay.signals(i, z, y, xs, vs, F) for i in diagnosed}
+        apply_diagnoses(res, asm.network, rows.prep.eparams, bs, signals)
 
 
 def _stiffness(FT: np.ndarray, amp: np.ndarray):

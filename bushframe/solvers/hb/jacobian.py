@@ -59,7 +59,7 @@ class _Jacobian:
             for l, t, s in inv["u"]:
                 J[:, p, l, 0, 0] += s * rows.prep.areas[:, t]
             for k, s in inv["c"]:
-                l = self.asm.zs[k]
+                l = self.asm.layout.z_com_pressure[k]
                 J[:, p, l, 0, :] += s * Tc[l][:, 0, :]
         return J.transpose(0, 1, 3, 2, 4).reshape(R, n_s * N1, n_s * N1)
 
@@ -83,7 +83,7 @@ class _Jacobian:
             for l, t, s in inv["u"]:
                 val += s * rows.prep.areas[:, t] * dZ[:, l, 0]
             for k, s in inv["c"]:
-                val += s * dg[:, self.asm.zs[k]].mean(axis=1)
+                val += s * dg[:, self.asm.layout.z_com_pressure[k]].mean(axis=1)
             out[:, inv["pivot"], 0] = val
         return out
 

@@ -2,12 +2,12 @@
 from __future__ import annotations
 
 import time
-from dataclasses import asdict
 
 import numpy as np
 
 from .fourier import _pad, _resample
-from .settings import HBResult, HBSettings, HBStart
+from ..base import Reason, SteadyState
+from .settings import HBSettings, HBStart
 
 #: instants per harmonic from which the harmonic check is made even if M has not settled
 _H_CHECK_RATIO = 16
@@ -52,7 +52,8 @@ class _Ladder:
     final : dict
         Row -> ``(Z, Y)`` of the rows that converged.
     K_out, K_last, conv, Hused, Mused, resid, reason, ratio, kchange, iters, pmin
-        The reported values (see :class:`HBResult`).
+        The reported values (see :class:`~bushframe.solvers.base.SteadyState` and the diagnostics of
+        :class:`~bushframe.solvers.hb.HarmonicBalanceSolver`); ``code`` the :class:`Reason` per row.
     first, mres, hres, kind, dk_of
         Ladder state: no ``K`` to compare with yet; the last change of ``K``
         under M / H below ``k_tol``; which of ``"M"``/``"H"`` was refined
@@ -79,6 +80,7 @@ class _Ladder:
         self.Mused = np.full(B, M0)
         self.resid = np.full(B, np.nan)
         self.reason = np.array([""] * B, dtype=object)
+        self.code = np.zeros(B, dtype=np.int16)
         self.ratio = np.full((B, 4), np.nan)
         self.kchange = np.full(B, np.nan)
         self.iters = np.zeros(B, dtype=int)
@@ -143,6 +145,7 @@ class _Ladder:
     def _fail(self, b: int, why: str) -> None:
         """Row ``b`` is finished, not converged, for the reason ``why`` of Newton."""
         self.reason[b] = why or "Newton failed"
+        self.code[b] = Reason.SINGULAR if "singular" in self.reason[b] else Reason.NOT_CONVERGED
         if self.warm[b]:
             self.reason[b] = f"warm start: {self.reason[b]}"
         self.finished[b] = True
@@ -169,6 +172,7 @@ class _Ladder:
         H2, M2 = self._refined(nxt, H, M)
         if H2 > self.Hmax or M2 > self.Mmax:
             self.reason[b] = self._unresolved(b, nxt, H, M, H2)
+            self.code[b] = Reason.NOT_RESOLVED
             self.finished[b] = True
             return
         self.kind[b] = nxt
@@ -204,15 +208,16 @@ class _Ladder:
         self.K_out[~done] = np.nan
         self.conv[~done] = False
         self.reason[~done] = "interrupted before this point finished"
+        self.code[~done] = Reason.INTERRUPTED
         return done
 
-    def result(self, traces, state: HBStart, t_start: float) -> HBResult:
-        """The :class:`HBResult` of the rows as they stand (``elapsed_s`` from ``t_start``)."""
+    def result(self, traces, state: HBStart, t_start: float) -> SteadyState:
+        """The :class:`SteadyState` of the rows as they stand (``elapsed_s`` from ``t_start``)."""
         diagnostics = {"harmonics": self.Hused, "samples": self.Mused, "residual": self.resid,
-                       "reason": self.reason, "harmonic_ratio_2_5": self.ratio, "k_change": self.kchange,
+                       "harmonic_ratio_2_5": self.ratio, "k_change": self.kchange,
                        "iterations": self.iters, "min_pressure_pa": self.pmin, "K_last": self.K_last}
         if self.with_start:
             diagnostics["warm_start"] = self.warm & self.warm_given & self.conv
-        sdict = dict(asdict(self.settings))
-        sdict["elapsed_s"] = time.perf_counter() - t_start
-        return HBResult(self.K_out, self.conv, diagnostics, sdict, traces, state)
+        stats = {"elapsed_s": time.perf_counter() - t_start}
+        return SteadyState("hb", self.K_out, self.conv, self.code, self.reason, diagnostics=diagnostics,
+                           traces=traces, state=state, stats=stats, settings=self.settings)

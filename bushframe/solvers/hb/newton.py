@@ -255,19 +255,19 @@ class _Newton:
         else:
             w = np.zeros((R, 0), dtype=complex)
         Uf = w[:, :nmf]
-        Pf = np.zeros((R, asm.nh_all), dtype=complex)
+        Pf = np.zeros((R, asm.layout.n_hyd_nodes), dtype=complex)
         Pf[:, 1:] = w[:, nmf:nmf + nhf]
         Qb = w[:, nmf + nhf:]
         zc = np.zeros((R, structure.n_s), dtype=complex)
-        zc[:, asm.zu] = Uf
-        zc[:, asm.zq] = Qb[:, structure.nr:structure.nr + structure.ni]
+        zc[:, asm.layout.z_displacement] = Uf
+        zc[:, asm.layout.z_ine_flow] = Qb[:, structure.nr:structure.nr + structure.ni]
         kk = structure.nr + structure.ni + np.arange(structure.nc)
-        zc[:, asm.zs] = Pf[:, asm.br_a[kk]] - Pf[:, asm.br_b[kk]]
+        zc[:, asm.layout.z_com_pressure] = Pf[:, asm.layout.branch_a[kk]] - Pf[:, asm.layout.branch_b[kk]]
         yc = np.zeros((R, structure.m), dtype=complex)
-        yc[:, asm.iv] = s[:, None] * Uf
-        yc[:, asm.ip] = Pf[:, 1:]
-        yc[:, asm.iqr] = Qb[:, :structure.nr]
-        yc[:, asm.iqc] = Qb[:, structure.nr + structure.ni:]
+        yc[:, asm.layout.y_velocity] = s[:, None] * Uf
+        yc[:, asm.layout.y_pressure] = Pf[:, 1:]
+        yc[:, asm.layout.y_res_flow] = Qb[:, :structure.nr]
+        yc[:, asm.layout.y_com_flow] = Qb[:, structure.nr + structure.ni:]
         Z = np.zeros((R, structure.n_s, N1))
         Z[:, :, 0] = rows.zrest
         Z[:, :, 1] = 2 * zc.real
@@ -279,7 +279,7 @@ class _Newton:
         rows.yscale = _floor_scale(2 * np.abs(yc), rows.yrest)
         rows.gscale = rows.zscale.copy()
         for k in range(structure.nc):
-            l, i = asm.zs[k], asm.com[k]
+            l, i = asm.layout.z_com_pressure[k], asm.layout.com[k]
             c0 = structure.els[i].element.compliance(rows.prep.eparams[i], rows.zrest[:, l])
             rows.gscale[:, l] = rows.zscale[:, l] * np.abs(c0)
         rows.rscale = None

@@ -49,7 +49,7 @@ class _Residual:
 
     def compliance_volume(self, P: Prepared, k: int, s: np.ndarray, s0: np.ndarray):
         """``W = int_{s0}^{s} C`` [m^3] and ``C(s)`` [m^5/N] of compliance k (Gauss-Legendre)."""
-        i = self.asm.com[k]
+        i = self.asm.layout.com[k]
         el, ep = self.structure.els[i].element, P.eparams[i]
         half = 0.5 * (s - s0)
         mid = 0.5 * (s + s0)
@@ -90,19 +90,19 @@ class _Residual:
         x, xdot = xs.reshape(-1), vs.reshape(-1)
         d = self.frac_samples(rows, Z, H, M)
         y = Y.reshape(RM, m)
-        fz = asm.frozen(P, z, x, xdot, d)
+        instant = asm.frozen(P, z, x, xdot, d)
         need_jac = jac or rows.rscale is None
-        r, Jy, F, Rm = asm.evaluate(P, fz, y, jac=need_jac and not fast)
-        Pn = np.zeros((RM, asm.nh_all))
-        Pn[:, 1:] = y[:, asm.ip]
-        h, g, gp, vrel, dq_dp, dq_dq = self._rates(rows, P, fz, z, y, Pn, xdot, d, M, need_jac)
+        r, Jy, F, Rm = asm.evaluate(P, instant, y, jac=need_jac and not fast)
+        Pn = np.zeros((RM, asm.layout.n_hyd_nodes))
+        Pn[:, 1:] = y[:, asm.layout.y_pressure]
+        h, g, gp, vrel, dq_dp, dq_dq = self._rates(rows, P, instant, z, y, Pn, xdot, d, M, need_jac)
         gt = g.reshape(R, M, n_s).transpose(0, 2, 1)
         Rg = _ddt(_analyse(gt, H), rows.omega)
         Phi = self.invariant_values(rows, zt, gt, xs)
         Rs = Rg - _analyse(h.reshape(R, M, n_s).transpose(0, 2, 1), H)
         self.put_invariants(Rs, Phi)
         out = {"Rs": Rs, "r": r.reshape(R, M, m), "FT": Rm[:, 1].reshape(R, M),
-               "Pmin": (Pn[:, 1:].reshape(R, -1).min(axis=1) if asm.nh_all > 1 else np.full(R, np.nan))}
+               "Pmin": (Pn[:, 1:].reshape(R, -1).min(axis=1) if asm.layout.n_hyd_nodes > 1 else np.full(R, np.nan))}
         if full:
             out.update(F=F, Rm=Rm, P=Pn, z=z)
         if not need_jac:
@@ -110,17 +110,17 @@ class _Residual:
             return out
         # ---- partials at the instants (they set the residual scales of rows without any)
         if fast:
-            partials = self._partials_fast(rows, P, fz, z, y, vrel, d, r, h, dq_dp, dq_dq, M)
+            partials = self._partials_fast(rows, P, instant, z, y, vrel, d, r, h, dq_dp, dq_dq, M)
             if partials[0] is None:
                 partials = None
         else:
-            partials = self._partials_generic(rows, P, fz, z, y, vrel, d, r, Jy, h, dq_dp, dq_dq, M, jac)
+            partials = self._partials_generic(rows, P, instant, z, y, vrel, d, r, Jy, h, dq_dp, dq_dq, M, jac)
         out["phi"] = self.merit(rows, out)
         if partials is None or not jac:
             return out
         return self._newton_system(rows, out, Rg, Phi, partials, gp, H, M)
 
-    def _rates(self, rows: _Rows, P: Prepared, fz, z, y, Pn, xdot, d, M: int, need_jac: bool):
+    def _rates(self, rows: _Rows, P: Prepared, instant, z, y, Pn, xdot, d, M: int, need_jac: bool):
         """State rates ``h`` and conserved quantities ``g`` (with ``gp = dg/dz``) at the instants, (R*M, n_s) each.
 
         Also returns the relative velocities ``vrel`` (R*M, nmech) of the
@@ -134,33 +134,26 @@ class _Residual:
         h = np.empty((RM, n_s))
         g = z.copy()
         gp = np.ones((RM, n_s))
-        h[:, asm.zu] = y[:, asm.iv]
-        dpb = Pn[:, asm.br_a] - Pn[:, asm.br_b]
+        h[:, asm.layout.z_displacement] = y[:, asm.layout.y_velocity]
+        dpb = Pn[:, asm.layout.branch_a] - Pn[:, asm.layout.branch_b]
         dq_dp, dq_dq = [], []
-        for k, i in enumerate(asm.ine):
+        for k, i in enumerate(asm.layout.ine):
             el, ep = els[i].element, P.eparams[i]
-            dp, q = dpb[:, structure.nr + k], z[:, asm.zq[k]]
-            h[:, asm.zq[k]] = el.flow_derivative(ep, dp, q)
+            dp, q = dpb[:, structure.nr + k], z[:, asm.layout.z_ine_flow[k]]
+            h[:, asm.layout.z_ine_flow[k]] = el.flow_derivative(ep, dp, q)
             if need_jac:
-                fp = getattr(el, "flow_partials", None)
-                if fp is not None:
-                    a, b = fp(ep, dp, q)
-                else:
-                    a = _fd(lambda t: el.flow_derivative(ep, t, q), dp)
-                    b = _fd(lambda t: el.flow_derivative(ep, dp, t), q)
+                a, b = el.flow_partials(ep, dp, q)
                 dq_dp.append(a)
                 dq_dq.append(b)
         for k in range(structure.nc):
-            l = asm.zs[k]
-            h[:, l] = y[:, asm.iqc[k]]
+            l = asm.layout.z_com_pressure[k]
+            h[:, l] = y[:, asm.layout.y_com_flow[k]]
             g[:, l], gp[:, l] = self.compliance_volume(P, k, z[:, l], np.repeat(rows.zrest[:, l], M))
-        V = np.zeros((RM, asm.nm_all))
-        V[:, 1] = xdot
-        V[:, 2:] = y[:, asm.iv]
-        vrel = V[:, asm.mech_a] - V[:, asm.mech_b]
+        V = asm.layout.node_velocities(xdot, y)
+        vrel = V[:, asm.layout.mech_a] - V[:, asm.layout.mech_b]
         for i, idx in structure.zint.items():
-            k = asm.frac_pos[i]
-            h[:, idx] = np.asarray(els[i].element.state_rhs(P.eparams[i], fz["u"][:, k], vrel[:, k], d.get(i),
+            k = asm.layout.frac_position[i]
+            h[:, idx] = np.asarray(els[i].element.state_rhs(P.eparams[i], instant.u[:, k], vrel[:, k], d.get(i),
                                                              z[:, idx].T)).T
         return h, g, gp, vrel, dq_dp, dq_dq
 
@@ -186,7 +179,7 @@ class _Residual:
             out.update(hz=hz, hd=hd, gp=gp.reshape(R, M, n_s))
         return out
 
-    def _partials_fast(self, rows, P, fz, z, y, vrel, d, r, h, dq_dp, dq_dq, M):
+    def _partials_fast(self, rows, P, instant, z, y, vrel, d, r, h, dq_dp, dq_dq, M):
         """Eliminated partials in instants-last layout via the block-triangular solve.
 
         Returns ``G_t`` (m, 1 + n_s + nfe, N) = ``r_y^-1 [r, r_z, r_d]``,
@@ -200,31 +193,24 @@ class _Residual:
         m, n_s = structure.m, structure.n_s
         fe = structure.fe
         nfe = len(fe)
-        u = fz["u"]
+        u = instant.u
         FUt = np.empty((structure.nmech, N))
         FDt = np.empty((nfe, N))
         vdep = set(P.vdep)
         Jt = np.empty((m, m, rows.R, M))                                      # (m, m, N)
         Jt[...] = rows.prep.K0.transpose(1, 2, 0)[..., None]
         Jt = Jt.reshape(m, m, N)
-        for k, i in enumerate(asm.mech):
+        for k, i in enumerate(asm.layout.mech):
             el, ep = els[i].element, P.eparams[i]
             fu, fv, fdd = el.partials(ep, u[:, k], vrel[:, k], d.get(i), None)
             FUt[k] = fu
             if i in structure.fe_elem:
                 FDt[structure.fe_elem[i]] = fdd
             if k in vdep:
-                a, b = asm.mech_a[k] - 2, asm.mech_b[k] - 2
-                if a >= 0:
-                    Jt[a, a] += fv
-                if b >= 0:
-                    Jt[b, b] += fv
-                if a >= 0 and b >= 0:
-                    Jt[a, b] -= fv
-                    Jt[b, a] -= fv
-        for k, i in enumerate(asm.res):
-            dp_dq = els[i].element.dpressure_drop(P.eparams[i], y[:, asm.iqr[k]])
-            Jt[structure.nmf + structure.nhf + k, asm.iqr[k]] -= dp_dq
+                asm.layout.stamp_velocity(Jt, k, fv)
+        for k, i in enumerate(asm.layout.res):
+            dp_dq = els[i].element.dpressure_drop(P.eparams[i], y[:, asm.layout.y_res_flow[k]])
+            Jt[structure.nmf + structure.nhf + k, asm.layout.y_res_flow[k]] -= dp_dq
         q = 1 + n_s + nfe
         bt = np.empty((m, q, N))
         bt[:, 0, :] = r.T
@@ -242,8 +228,8 @@ class _Residual:
         Gt = self.tri.solve_t(Jt, bt)
         # h_y @ G from the structure of h_y: u' = v, compliance volume rate q, inertance dp
         hyG = np.zeros((n_s, q, N))
-        hyG[asm.zu] = Gt[asm.iv]
-        hyG[asm.zs] = Gt[asm.iqc]
+        hyG[asm.layout.z_displacement] = Gt[asm.layout.y_velocity]
+        hyG[asm.layout.z_com_pressure] = Gt[asm.layout.y_com_flow]
         for k in range(structure.ni):
             pa, pb = structure.ine_p[k]
             acc = np.zeros((q, N))
@@ -251,26 +237,26 @@ class _Residual:
                 acc += Gt[pa]
             if pb is not None:
                 acc -= Gt[pb]
-            hyG[asm.zq[k]] = acc * dq_dp[k]
+            hyG[asm.layout.z_ine_flow[k]] = acc * dq_dp[k]
         h_lin = h - hyG[:, 0, :].T
         hz_t = -hyG[:, 1:1 + n_s, :]
         for k in range(structure.ni):
-            hz_t[asm.zq[k], asm.zq[k]] += dq_dq[k]
+            hz_t[asm.layout.z_ine_flow[k], asm.layout.z_ine_flow[k]] += dq_dq[k]
         hd_t = -hyG[:, 1 + n_s:, :]
         return Gt, hz_t, hd_t, h_lin
 
-    def _partials_generic(self, rows, P, fz, z, y, vrel, d, r, Jy, h, dq_dp, dq_dq, M, jac):
+    def _partials_generic(self, rows, P, instant, z, y, vrel, d, r, Jy, h, dq_dp, dq_dq, M, jac):
         """As :meth:`_partials_fast` with dense LU solves and internal element states."""
         asm, structure = self.asm, self.structure
         els = structure.els
         RM = z.shape[0]
         m, n_s = structure.m, structure.n_s
-        u = fz["u"]
+        u = instant.u
         fe = structure.fe
         nfe = len(fe)
         FU = np.zeros((RM, structure.nmech))
         FD = np.zeros((RM, nfe))
-        for k, i in enumerate(asm.mech):
+        for k, i in enumerate(asm.layout.mech):
             el, ep = els[i].element, P.eparams[i]
             zi = z[:, structure.zint[i]].T if i in structure.zint else None
             fu, _, fdd = el.partials(ep, u[:, k], vrel[:, k], d.get(i), zi)
@@ -285,7 +271,7 @@ class _Residual:
         h_z = np.zeros((RM, n_s, n_s))
         h_d = np.zeros((RM, n_s, nfe))
         if structure.zint:
-            self._internal_partials(P, fz, z, vrel, d, r_z, h_y, h_z, h_d)
+            self._internal_partials(P, instant, z, vrel, d, r_z, h_y, h_z, h_d)
         if rows.rscale is None:
             R = rows.R
             Jm = np.abs(Jy).reshape(R, M, m, m).max(axis=1) if m else np.zeros((R, 0, 0))
@@ -297,7 +283,7 @@ class _Residual:
         for j, f in enumerate(fe):
             r_d[:, :structure.nmf, j] = FD[:, j, None] * structure.Dmf[structure.fpos[f]][None, :]
         for k in range(structure.ni):
-            l = asm.zq[k]
+            l = asm.layout.z_ine_flow[k]
             pa, pb = structure.ine_p[k]
             if pa is not None:
                 h_y[:, l, pa] += dq_dp[k]
@@ -312,13 +298,13 @@ class _Residual:
         hd_t = (h_d - hyG[:, :, 1 + n_s:]).transpose(1, 2, 0)
         return G.transpose(1, 2, 0), hz_t, hd_t, h_lin
 
-    def _internal_partials(self, P, fz, z, vrel, d, r_z, h_y, h_z, h_d):
+    def _internal_partials(self, P, instant, z, vrel, d, r_z, h_y, h_z, h_d):
         """Finite-difference partials of mechanical elements with internal states."""
         asm, structure = self.asm, self.structure
         els = structure.els
-        u = fz["u"]
+        u = instant.u
         for i, idx in structure.zint.items():
-            k = asm.frac_pos[i]
+            k = asm.layout.frac_position[i]
             el, ep = els[i].element, P.eparams[i]
             zi = z[:, idx].T.copy()
             v = vrel[:, k] if k in P.vdep else None
@@ -339,9 +325,9 @@ class _Residual:
             du = _fd_vec(lambda t: rhs(t, vrel[:, k], di, zi), u[:, k])
             h_z[:, idx, :] += du[:, :, None] * structure.Cu[k][None, None, :]
             dv = _fd_vec(lambda t: rhs(u[:, k], t, di, zi), vrel[:, k])
-            for col, sg in ((asm.mech_a[k], 1.0), (asm.mech_b[k], -1.0)):
+            for col, sg in ((asm.layout.mech_a[k], 1.0), (asm.layout.mech_b[k], -1.0)):
                 if col >= 2:
-                    h_y[:, idx, asm.iv[col - 2]] += sg * dv
+                    h_y[:, idx, asm.layout.y_velocity[col - 2]] += sg * dv
             if di is not None and i in structure.fe_elem:
                 h_d[:, idx, structure.fe_elem[i]] += _fd_vec(lambda t: rhs(u[:, k], vrel[:, k], t, zi), di)
 
@@ -356,11 +342,11 @@ class _Residual:
         z = _synth(Z, M).transpose(0, 2, 1).reshape(R * M, structure.n_s)
         xs, vs = self.excitation(rows, M)
         d = self.frac_samples(rows, Z, H, M)
-        fz = asm.frozen(P, z, xs.reshape(-1), vs.reshape(-1), d)
+        instant = asm.frozen(P, z, xs.reshape(-1), vs.reshape(-1), d)
         y = Y0.reshape(R * M, structure.m).copy()
         ysc = np.repeat(rows.yscale, M, axis=0)
         for _ in range(maxiter):
-            r, J, _, _ = asm.evaluate(P, fz, y)
+            r, J, _, _ = asm.evaluate(P, instant, y)
             rhs = r[:, :, None]
             dy = (self.tri.solve(J, rhs) if self.tri is not None else _solve_small(J, rhs))[:, :, 0]
             y = y - dy
@@ -380,7 +366,7 @@ class _Residual:
             for t, s in inv["x"]:
                 phi += s * rows.prep.areas[:, t] * xs.mean(axis=1)
             for k, s in inv["c"]:
-                phi += s * gt[:, self.asm.zs[k]].mean(axis=1)
+                phi += s * gt[:, self.asm.layout.z_com_pressure[k]].mean(axis=1)
             out.append(phi)
         return out
 
@@ -393,7 +379,7 @@ class _Residual:
         for l, t, s in inv["u"]:
             sc += np.abs(rows.prep.areas[:, t]) * rows.zscale[:, l]
         for k, s in inv["c"]:
-            sc += rows.gscale[:, self.asm.zs[k]]
+            sc += rows.gscale[:, self.asm.layout.z_com_pressure[k]]
         return np.maximum(sc, 1e-300)
 
     # ---------------------------------------------------------------- merit

@@ -1,13 +1,17 @@
 """Settings, per-row results and warm-start states of the harmonic-balance solver."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
+from ..base import SolverSettings, setting
+
+__all__ = ["HBSettings", "HBStart"]
+
 
 @dataclass
-class HBSettings:
+class HBSettings(SolverSettings):
     """Settings of the harmonic-balance solver.
 
     Parameters
@@ -55,6 +59,16 @@ class HBSettings:
         are fastest: IV-1, 2600 rows (13 parameter sets x 200 points,
         ``k_tol = 1e-4``) took 17.3 s and 1.27 GB at once, 9.0 s and 0.19 GB
         in parts of 200, with the same ``K``.
+    warm_refine : bool
+        With a warm start (:class:`HBStart`), warm-started rows continue the
+        refinement ladder from their ``(H, M)`` until ``K`` settles (True), or
+        stop as soon as Newton converges there (False: ``K`` of that
+        discretisation, what finite differences across nearby parameter sets
+        want).
+    warm_fallback : bool
+        A warm-started row whose Newton iteration fails restarts from the
+        linear response with the full ladder (True), else it is reported as
+        not converged.
 
     Notes
     -----
@@ -63,65 +77,27 @@ class HBSettings:
     (``K`` NaN, reason set; the last value is in ``diagnostics["K_last"]``).
     """
 
-    harmonics: int = 8
-    max_harmonics: int = 128
-    k_tol: float = 1e-3
-    newton_tol: float = 1e-9
-    max_iterations: int = 40
-    samples_per_harmonic: int = 4
-    max_samples: int = 4096
-    dense_max: int = 256
-    continuation: bool = True
-    blas_threads: int | None = 1
-    traces: bool = False
-    trace_points: int | None = None
-    batch_rows: int | None = 256
-
-
-@dataclass
-class HBResult:
-    """Per-row outcome of a harmonic-balance solve (rows in batch order).
-
-    Attributes
-    ----------
-    K : complex ndarray (B,)
-        Dynamic stiffness ``F1/X1`` [N/m]; NaN where not converged.
-    converged : bool ndarray (B,)
-    diagnostics : dict of str to ndarray
-        ``harmonics`` (int, ``H`` of the reported solution), ``samples``
-        (int, ``M``), ``residual`` (scaled residual RMS after the last Newton
-        step [-]), ``reason`` (object array of str, ``''`` when fine),
-        ``harmonic_ratio_2_5`` ((B, 4) ``|F_k|/|F_1|`` of ``F_T``,
-        k = 2..5 [-]), ``k_change`` (relative change of ``K`` at the last
-        refinement [-]), ``iterations`` (Newton iterations over all levels),
-        ``min_pressure_pa`` (lowest node pressure over the period [Pa]; NaN
-        without hydraulic nodes), ``K_last`` (last computed ``K`` [N/m],
-        also for rows that did not settle).
-    settings : dict
-        The settings used and ``elapsed_s`` [s].
-    traces : dict, optional
-        With ``settings.traces``: ``t`` [s], ``x`` [m], ``F_T`` [N],
-        ``force[<element>]`` [N], ``p[<node>]`` [Pa] and every state name,
-        each (B, N) over one period (NaN rows where not converged);
-        ``excitation_contribution`` maps the elements at the excitation node
-        to the sign of their force in ``F_T``.
-    state : HBStart, optional
-        Final state of every converged row (``None`` entries elsewhere): the
-        warm start of :func:`solve_hb` for nearby parameter sets.
-
-    Notes
-    -----
-    With a warm start, ``diagnostics`` also holds ``warm_start`` (bool,
-    rows whose reported solution came from the given state; a row with a
-    state but ``False`` fell back to a cold solve).
-    """
-
-    K: np.ndarray
-    converged: np.ndarray
-    diagnostics: dict = field(default_factory=dict)
-    settings: dict = field(default_factory=dict)
-    traces: dict | None = None
-    state: "HBStart | None" = None
+    harmonics: int = setting(8, "harmonics H of the first attempt", ge=1, le=4096)
+    max_harmonics: int = setting(128, "largest number of harmonics H", ge=1, le=4096)
+    k_tol: float = setting(1e-3, "relative change of K between refinements below which a row is resolved",
+                           gt=0.0, lt=1.0)
+    newton_tol: float = setting(1e-9, "Newton tolerance on the unknowns, relative to their oscillation", gt=0.0,
+                                lt=1.0)
+    max_iterations: int = setting(40, "Newton iterations per refinement level", ge=1, le=10000)
+    samples_per_harmonic: int = setting(4, "instants per harmonic of the first level", ge=2, le=1024)
+    max_samples: int = setting(4096, "largest number of instants M per period", ge=4, le=1 << 20)
+    dense_max: int = setting(256, "largest Newton system solved by dense LU (GMRES above)", ge=1)
+    continuation: bool = setting(True, "retry failed rows by continuation in frequency")
+    blas_threads: int | None = setting(1, "BLAS threads while solving (None: the library's setting)", ge=1,
+                                       optional=True)
+    traces: bool = setting(False, "return the periodic time traces of every converged row")
+    trace_points: int | None = setting(None, "instants per period of the traces (default 256)", ge=8,
+                                       optional=True)
+    batch_rows: int | None = setting(256, "rows solved together; larger batches in parts of this many", ge=1,
+                                     optional=True)
+    warm_refine: bool = setting(True, "warm-started rows continue the refinement ladder (else they stop where "
+                                      "Newton converges at their given H and M)")
+    warm_fallback: bool = setting(True, "a warm-started row whose Newton iteration fails restarts cold")
 
 
 @dataclass
@@ -148,8 +124,9 @@ class HBStart:
     Notes
     -----
     A state is small (``n_s (2H + 1) + M m`` numbers: IV-1 at ``H = 16``,
-    ``M = 512`` about 50 kB). :attr:`HBResult.state` holds the state of every
-    converged row (``None`` for the others).
+    ``M = 512`` about 50 kB). :attr:`SteadyState.state <bushframe.solvers.base.SteadyState.state>`
+    of a harmonic-balance solve holds the state of every converged row
+    (``None`` for the others).
     """
 
     Z: list

@@ -1,41 +1,49 @@
-"""The harmonic-balance machinery of one assembly, :class:`_HB`: the residual, Jacobian and Newton mixins together."""
+"""Harmonic balance on the solver contract."""
 from __future__ import annotations
 
-from ...assembler import Assembly, Prepared
-from .jacobian import _Jacobian
-from .linalg import _TriSolve
-from .newton import _Newton
-from .residual import _Residual
+from ..base import COMMON_DIAGNOSTICS, Capability, DiagnosticSpec, MemoryEstimate, Solver, SteadyState
+from .driver import solve_hb
 from .settings import HBSettings
-from .structure import _Structure
+
+__all__ = ["HarmonicBalanceSolver"]
 
 
-class _HB(_Residual, _Jacobian, _Newton):
-    """Harmonic-balance machinery for one assembly (see :mod:`bushframe.solvers.hb`).
+class HarmonicBalanceSolver(Solver):
+    """The periodic steady state solved directly by harmonic balance (see :mod:`bushframe.solvers.hb`).
 
-    Attributes
-    ----------
-    asm : Assembly
-    structure : _Structure
-        Index maps of ``asm`` that HB needs.
-    settings : HBSettings
-    tri : _TriSolve or None
-        Block-triangular solve of the algebraic Jacobian (None: dense LU).
+    Exact fractional derivatives per harmonic, exact Jacobians from the element
+    partials, harmonics and instants adapted per row until ``K`` settles to
+    ``k_tol``; every converged row hands back its state as a warm start.
     """
 
-    def __init__(self, asm: Assembly, settings: HBSettings):
-        self.asm = asm
-        self.structure = _Structure(asm)
-        self.settings = settings
-        self.tri = None
+    name = "hb"
+    summary = "harmonic balance: the periodic steady state directly, adaptive harmonics, warm starts"
+    Settings = HBSettings
+    capabilities = frozenset({Capability.NONLINEAR, Capability.HARMONICS, Capability.TRACES,
+                              Capability.ELEMENT_DIAGNOSTICS, Capability.WARM_START, Capability.INTERRUPT})
+    diagnostics = COMMON_DIAGNOSTICS + (
+        DiagnosticSpec("harmonics", "-", "harmonics H of the reported solution", kind="i"),
+        DiagnosticSpec("samples", "-", "instants M per period of the reported solution", kind="i"),
+        DiagnosticSpec("residual", "-", "scaled residual RMS after the last Newton step"),
+        DiagnosticSpec("k_change", "-", "relative change of K at the last refinement"),
+        DiagnosticSpec("iterations", "-", "Newton iterations over all levels", kind="i"),
+        DiagnosticSpec("K_last", "N/m", "last computed K, also of rows that did not settle", kind="c"),
+        DiagnosticSpec("warm_start", "-", "with a warm start: rows whose solution came from the given state",
+                       kind="b"),
+    )
 
-    def use_block_plan(self, prep: Prepared) -> None:
-        """Solve the algebraic Jacobian by the assembly's block-triangular plan for ``prep``, where it has one."""
-        structure = self.structure
-        if structure.m:
-            try:
-                plan = self.asm.block_plan(prep)
-            except Exception:  # noqa: BLE001 - the plan is an optimisation only
-                plan = None
-            if plan is not None and plan.levels:
-                self.tri = _TriSolve(plan, structure.m, self.asm.incidence_pattern(prep.vdep))
+    def solve(self, asm, prep, freq_hz, amp_pp_m, *, progress=None, start=None, sensitivities=None) -> SteadyState:
+        import numpy as np  # noqa: PLC0415
+
+        with np.errstate(all="ignore"):
+            return solve_hb(asm, prep, freq_hz, amp_pp_m, settings=self.settings, progress=progress, start=start)
+
+    def memory_per_row(self, asm) -> MemoryEstimate:
+        """Dense Jacobians of the largest harmonic count and the instants' work arrays."""
+        lay = asm.layout
+        hmax = int(self.settings.max_harmonics)
+        spm = int(self.settings.samples_per_harmonic)
+        n = max(1, lay.n_states) * (2 * hmax + 1)
+        M = spm * hmax
+        return MemoryEstimate(8.0 * (4 * n * n + 6 * M * (lay.m + 1) ** 2), 0.0,
+                              "harmonic balance (dense Jacobians)", "reduce the harmonics (max_harmonics)")

@@ -19,25 +19,19 @@ class _Structure:
         self.asm = asm
         els = asm.network.elements
         self.els = els
-        self.n_s, self.m = asm.n_states, asm.m
-        self.nmf, self.nhf = len(asm.mech_free), len(asm.hyd_free)
-        self.nr, self.ni, self.nc = len(asm.res), len(asm.ine), len(asm.com)
-        self.nmech = len(asm.mech)
+        self.n_s, self.m = asm.layout.n_states, asm.layout.m
+        self.nmf, self.nhf = len(asm.layout.mech_free), len(asm.layout.hyd_free)
+        self.nr, self.ni, self.nc = len(asm.layout.res), len(asm.layout.ine), len(asm.layout.com)
+        self.nmech = len(asm.layout.mech)
         n_s = self.n_s
+        lay = asm.layout
         # element displacement u_k = sum_l Cu[k, l] z_l + cx[k] x
-        self.Cu = np.zeros((self.nmech, n_s))
-        self.cx = np.zeros(self.nmech)
-        for k in range(self.nmech):
-            for col, sg in ((asm.mech_a[k], 1.0), (asm.mech_b[k], -1.0)):
-                if col >= 2:
-                    self.Cu[k, asm.zu[col - 2]] += sg
-                elif col == 1:
-                    self.cx[k] += sg
+        self.Cu, self.cx = lay.displacement, lay.displacement_x
         # force-balance rows: r[n] gets Dm[k, 2+n] F_k
-        self.Dmf = asm.Dm[:, 2:]                                   # (nmech, nmf)
+        self.Dmf = lay.force_balance                               # (nmech, nmf)
         self.Su = self.Dmf[:, :, None] * self.Cu[:, None, :]       # (nmech, nmf, n_s)
-        self.frac = list(asm.frac)
-        self.fpos = [asm.frac_pos[i] for i in self.frac]
+        self.frac = list(asm.layout.frac)
+        self.fpos = [asm.layout.frac_position[i] for i in self.frac]
         self.nf = len(self.frac)
         self.Cf = self.Cu[self.fpos] if self.nf else np.zeros((0, n_s))
         self.cxf = self.cx[self.fpos] if self.nf else np.zeros(0)
@@ -46,26 +40,14 @@ class _Structure:
         self.fe = [f for f in range(self.nf) if np.any(self.Cf[f] != 0.0)]
         self.fe_elem = {self.frac[f]: j for j, f in enumerate(self.fe)}
         # constant state couplings of the algebraic residual
-        self.rz_const = np.zeros((self.m, n_s))
-        for k in range(self.ni):
-            for h in range(1, asm.nh_all):
-                self.rz_const[self.nmf + h - 1, asm.zq[k]] += asm.Dbr[self.nr + k, h]
-        for k in range(self.nc):
-            self.rz_const[self.nmf + self.nhf + self.nr + k, asm.zs[k]] = -1.0
+        self.rz_const = lay.state_coupling
         # state rates h: u' = v, (conservative) compliance volume rate q
-        self.hy_const = np.zeros((n_s, self.m))
-        for i in range(self.nmf):
-            self.hy_const[asm.zu[i], asm.iv[i]] = 1.0
-        for k in range(self.nc):
-            self.hy_const[asm.zs[k], asm.iqc[k]] = 1.0
+        self.hy_const = lay.rate_coupling
         # inertance pressure columns in y (None for ground)
-        self.ine_p = []
-        for k in range(self.ni):
-            a, b = asm.br_a[self.nr + k], asm.br_b[self.nr + k]
-            self.ine_p.append((asm.ip[a - 1] if a >= 1 else None, asm.ip[b - 1] if b >= 1 else None))
+        self.ine_p = [lay.branch_pressure_ends(self.nr + k) for k in range(self.ni)]
         self.is_com = np.zeros(n_s, dtype=bool)
-        self.is_com[asm.zs] = True
-        self.zint = dict(asm.zint)
+        self.is_com[asm.layout.z_com_pressure] = True
+        self.zint = dict(asm.layout.z_internal)
         self.invariants = self._find_invariants()
 
     def _find_invariants(self) -> list[dict]:
@@ -76,7 +58,7 @@ class _Structure:
         ``(transformer, sign)``, ``c`` list of ``(compliance k, sign)``.
         """
         asm = self.asm
-        nh = asm.nh_all
+        nh = asm.layout.n_hyd_nodes
         parent = list(range(nh))
 
         def find(i):
@@ -86,7 +68,7 @@ class _Structure:
             return i
 
         for k in range(self.nr + self.ni):
-            a, b = find(asm.br_a[k]), find(asm.br_b[k])
+            a, b = find(asm.layout.branch_a[k]), find(asm.layout.branch_b[k])
             if a != b:
                 parent[max(a, b)] = min(a, b)
         comps: dict[int, set] = {}
@@ -98,18 +80,18 @@ class _Structure:
             if root == g0:
                 continue
             inv = {"u": [], "x": [], "c": []}
-            for t in range(len(asm.tr)):
-                s = float((asm.tr_ha[t] in region) - (asm.tr_hb[t] in region))
+            for t in range(len(asm.layout.tr)):
+                s = float((asm.layout.tr_ha[t] in region) - (asm.layout.tr_hb[t] in region))
                 if s == 0.0:
                     continue
-                for col, sg in ((asm.tr_ma[t], 1.0), (asm.tr_mb[t], -1.0)):
+                for col, sg in ((asm.layout.tr_ma[t], 1.0), (asm.layout.tr_mb[t], -1.0)):
                     if col >= 2:
-                        inv["u"].append((int(asm.zu[col - 2]), t, s * sg))
+                        inv["u"].append((int(asm.layout.z_displacement[col - 2]), t, s * sg))
                     elif col == 1:
                         inv["x"].append((t, s * sg))
             for k in range(self.nc):
                 kk = self.nr + self.ni + k
-                s = float((asm.br_b[kk] in region) - (asm.br_a[kk] in region))
+                s = float((asm.layout.branch_b[kk] in region) - (asm.layout.branch_a[kk] in region))
                 if s != 0.0:
                     inv["c"].append((k, s))
             # net structural coefficient per state
@@ -117,7 +99,7 @@ class _Structure:
             for l, t, s in inv["u"]:
                 coef[l] = coef.get(l, 0.0) + s
             for k, s in inv["c"]:
-                coef[int(asm.zs[k])] = coef.get(int(asm.zs[k]), 0.0) + s
+                coef[int(asm.layout.z_com_pressure[k])] = coef.get(int(asm.layout.z_com_pressure[k]), 0.0) + s
             cands = [l for l, c in coef.items() if c != 0.0 and l not in used]
             if not cands:
                 continue

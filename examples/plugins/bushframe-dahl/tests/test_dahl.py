@@ -94,7 +94,7 @@ def test_example_model_runs(dahl_registered):
     from bushframe.sweep import run
 
     model = load_model(MODEL)
-    assert "wall1_friction.z" in model.assembly().state_names   # the internal state of the element
+    assert "wall1_friction.z" in model.assembly().layout.state_names   # the internal state of the element
     tf = run(model, [0.1e-3], [5.0, 30.0], "tf")
     assert np.all(tf.converged)
     # small-amplitude limit: Dahl = spring sigma0 in parallel with each wall
