@@ -27,7 +27,7 @@ import time
 import numpy as np
 import pytest
 
-from bushframe.solvers.hb import HBSettings, HBStart, solve_hb
+from bushframe.solvers.hb import HBSettings, solve_hb
 
 from conftest import AMPLITUDES, FREQUENCIES
 

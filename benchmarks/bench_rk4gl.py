@@ -38,7 +38,7 @@ import pytest
 from bushframe.solvers.reference import solve_reference
 from bushframe.solvers.rk4gl import RK4GLSettings, solve_rk4gl
 
-from conftest import AMPLITUDES, FREQUENCIES
+from conftest import AMPLITUDES
 
 N_H = 256
 SUBSET_AMPS = (1e-3,)

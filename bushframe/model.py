@@ -218,7 +218,7 @@ class Model:
         raise self.network.error(el_path, f"the model is not in equilibrium at rest: {name} changes at "
                                  f"x = 0{detail}",
                                  "make the rest pressures of connected chambers equal (p0 of compliances, the "
-                                 "preload of chamber walls: cubic_compliance_spring rests at p0, a linear spring "
+                                 "preload of chamber walls: a cubic-volume wall spring rests at p0, a linear spring "
                                  "at 0), or use gauge pressures throughout")
 
     def check_file_bounds(self, keys, origin: str) -> None:

@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from .element import Element
-from .errors import InputError, NetworkError
+from .errors import NetworkError
 from .parameters import Parameters
 
 __all__ = ["GROUND", "ElementInstance", "Network"]
@@ -224,8 +224,8 @@ class Network:
                 raise self.error(el.path + (group,),
                                  f"inertances {', '.join(map(repr, loop))} form a closed loop of inertances alone: "
                                  f"the flow circulating around it is undamped and not determined by the excitation",
-                                 "put the track's resistance in series in the loop (a 'resistor' or "
-                                 "'turbulent_resistor' between an inertance and the next node), or merge "
+                                 "put the track's resistance in series in the loop (a resistance element "
+                                 "between an inertance and the next node), or merge "
                                  "parallel inertances into one")
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import copy as _copy
 from collections.abc import Iterator, MutableMapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -33,7 +33,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .errors import InputError, PluginError
-from .network import GROUND, ElementInstance, Network
+from .network import ElementInstance, Network
 from .parameters import Parameter, Parameters
 from .registry import registry
 from .units import parse_quantity, parse_unit
@@ -303,7 +303,7 @@ def network_from_data(data: dict, loc: Locator) -> Network:
                 if ref not in pars:
                     sugg = did_you_mean(ref, list(pars))
                     raise loc.error(pp, f"element {ename!r} refers to unknown parameter {ref!r}",
-                                    f"define it under 'parameters:'" + (f"; did you mean {sugg!r}?" if sugg else ""))
+                                    "define it under 'parameters:'" + (f"; did you mean {sugg!r}?" if sugg else ""))
                 u = units.get(ref)
                 if u and not units_compatible(u, spec.unit):
                     raise loc.error(("parameters", ref),

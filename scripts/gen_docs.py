@@ -29,7 +29,6 @@ import typing
 from pathlib import Path
 from typing import Any, Callable, Literal
 
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:

@@ -14,19 +14,17 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 import bushframe.solvers.rk4gl.solver as rk4gl_solver
-import bushframe.sweep as sweep_mod
 import bushframe.sweep.execution as sweep_execution
 from bushframe.cli import app
-from bushframe.errors import BushframeError, InputError
+from bushframe.errors import InputError
 from bushframe.model import load_model
-from bushframe.output import CSV_COLUMNS, atomic_write, write_results
+from bushframe.output import CSV_COLUMNS, atomic_write
 from bushframe.solvers import Reason, SteadyState
 from bushframe.solvers.diagnostics import apply_diagnoses
 from bushframe.solvers.rk4gl import RK4GLSettings

@@ -49,8 +49,8 @@ def test_shipped_models_load(name):
 
 def test_unknown_element_type(tmp_path):
     text = IV1.replace("type: tanh_friction", "type: tanh_fricton", 1)
-    msg = expect_error(tmp_path, text, "unknown element type 'tanh_fricton'", "did you mean 'tanh_friction'",
-                       "cubic_compliance_spring", line_needle="tanh_fricton")
+    expect_error(tmp_path, text, "unknown element type 'tanh_fricton'", "did you mean 'tanh_friction'",
+                 "cubic_compliance_spring", line_needle="tanh_fricton")
 
 
 def test_unknown_parameter_reference(tmp_path):

@@ -9,7 +9,6 @@ import importlib.metadata as md
 import os
 import shutil
 import subprocess
-import sys
 import textwrap
 import venv
 from pathlib import Path

@@ -67,7 +67,7 @@ class _Jacobian:
     def matvec(self, rows: _Rows, lin: dict, H: int, M: int, dZ: np.ndarray) -> np.ndarray:
         """State Jacobian (after the elimination of y) times dZ (R, n_s, 2H+1), without forming it."""
         structure = self.structure
-        R, n_s = rows.R, structure.n_s
+        R = rows.R
         dz = _synth(dZ, M)                                                   # (R, n_s, M)
         dh = np.einsum("rlkm,rkm->rlm", lin["hz"], dz)
         if len(structure.fe):
