@@ -298,6 +298,9 @@ def report_run(res, paths: dict, quiet: bool, verbose: bool) -> None:
         err.print(f"{len(res.K) - n_bad}/{len(res.K)} points converged in {res.elapsed_s:.2f} s; wrote "
                   + ", ".join(str(p) for p in paths.values()))
     _report_warnings(res, quiet, verbose)
+    for loss in res.settings.get("worker_losses") or ():
+        err.print(f"[yellow]warning:[/] worker process {loss['pid']} died (exit code {loss['exitcode']}) while "
+                  f"solving chunk {loss['chunk']} (attempt {loss['attempt']}); {loss['outcome']}", markup=True)
     if n_bad:
         err.print(f"[yellow]warning:[/] {n_bad} point(s) did not converge: {escape('; '.join(res.reasons()))}",
                   markup=True)

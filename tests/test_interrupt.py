@@ -179,13 +179,13 @@ def test_worker_processes_hand_back_rows_in_flight(iv1, full_rk, monkeypatch):
     real = sweep_orchestration.run_pool
     n = len(full_rk.K)
 
-    def pool(model, solver, amp, freq, plan, progress, absorb, done, n_, after_chunk):
+    def pool(model, solver, amp, freq, plan, progress, absorb, done, n_, after_chunk, **kw):
         t0 = time.monotonic()
 
         def prog(d, t):   # the parent interrupts itself once the workers report progress (as SIGINT would)
             if d >= 12 or time.monotonic() - t0 > 60:
                 raise KeyboardInterrupt
-        return real(model, solver, amp, freq, plan, prog, absorb, done, n_, after_chunk)
+        return real(model, solver, amp, freq, plan, prog, absorb, done, n_, after_chunk, **kw)
 
     monkeypatch.setattr(sweep_orchestration, "run_pool", pool)
     with pytest.raises(SweepInterrupted) as exc:

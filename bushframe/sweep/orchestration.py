@@ -40,8 +40,10 @@ def run(model: Model, amplitudes_m, freqs_hz, method: str | None = None,
     progress : callable, optional
         ``progress(done_rows, total_rows)``, called as rows finish.
     jobs : int
-        Worker processes (``concurrent.futures.ProcessPoolExecutor``); the rows
-        are split into about ``jobs`` large chunks.
+        Worker processes (:class:`~bushframe.sweep.workers.WorkerPool`); the
+        rows are split into about ``jobs`` large chunks. A worker that dies
+        costs only its chunk, which a fresh worker solves again (recorded in
+        ``settings["worker_losses"]``).
     chunk_rows : int, optional
         Largest chunk [rows] (default: the rows divided among the jobs, at
         most 1024, fewer when memory requires it).
@@ -77,14 +79,16 @@ def run(model: Model, amplitudes_m, freqs_hz, method: str | None = None,
     plan = plan_chunks(model, len(amp), solver.name, solver.settings, jobs=jobs, chunk_rows=chunk_rows,
                        memory_limit=memory_limit)
     vapour = model.vapour_pressure_pa if vapour_pressure_pa is None else float(vapour_pressure_pa)
-    record = {"method": solver.name, **solver.settings_record(), **plan.as_dict(), "vapour_pressure_pa": vapour}
+    record = {"method": solver.name, **solver.settings_record(), **plan.as_dict(), "vapour_pressure_pa": vapour,
+              "worker_losses": []}
     sweep = _Sweep(model, solver, amp, freq, record, vapour)
     try:
         if plan.jobs <= 1 or len(plan.chunks) <= 1:
             sweep.in_process(plan, progress, on_chunk)
         else:
             run_pool(model, solver, amp, freq, plan, progress, sweep.collector.absorb, sweep.collector.done,
-                     len(amp), (lambda: on_chunk(sweep.snapshot())) if on_chunk is not None else None)
+                     len(amp), (lambda: on_chunk(sweep.snapshot())) if on_chunk is not None else None,
+                     losses=sweep.record["worker_losses"])
     except KeyboardInterrupt as exc:
         if isinstance(exc, SweepInterrupted):
             raise
