@@ -317,7 +317,7 @@ def _register_extensions() -> None:
     """Commands that live in their own modules (fit, study) add themselves here."""
     import importlib  # noqa: PLC0415
 
-    for mod in ("bushframe.cli_fit",):
+    for mod in ("bushframe.cli_fit", "bushframe.cli_sweep"):
         try:
             module = importlib.import_module(mod)
         except ModuleNotFoundError as exc:

@@ -49,7 +49,8 @@ def envelope_png(res) -> bytes:
             ax.plot(f, med, color=c, lw=1.5, label=f"{amp * 1e3:g} mm")
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
-    axes[0].legend(title="amplitude (median; 5-95 %, min-max)", fontsize=8)
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(title="amplitude (median; 5-95 %, min-max)", fontsize=8)
     axes[1].set_xlabel("frequency [Hz]")
     ok = int(np.sum(res.status == "ok"))
     axes[0].set_title(f"{res.name}: {res.n_variants} variants ({ok} ok)")

@@ -23,6 +23,9 @@ from .sampling import salib_problem
 
 __all__ = ["SENSITIVITY_COLUMNS", "sensitivity_rows", "resolve_method"]
 
+#: Harmonics of the RBD-FAST estimate (SALib's M).
+RBD_HARMONICS = 10
+
 #: Columns of sensitivity.csv.
 SENSITIVITY_COLUMNS = ("merit", "parameter", "method", "index", "value", "conf", "conf_level", "n_variants", "note")
 
@@ -58,7 +61,7 @@ def _analyse(method: str, problem: dict, X: np.ndarray, y: np.ndarray, spec, sam
                     "mu": (np.asarray(r["mu"]), nan), "sigma": (np.asarray(r["sigma"]), nan)}
         from SALib.analyze import rbd_fast  # noqa: PLC0415
 
-        r = rbd_fast.analyze(problem, X, y, **kw)
+        r = rbd_fast.analyze(problem, X, y, M=RBD_HARMONICS, **kw)
         return {"S1": (np.asarray(r["S1"]), np.asarray(r["S1_conf"]))}
 
 
@@ -91,6 +94,8 @@ def sensitivity_rows(method: str, keys: list, unit_points: np.ndarray, merits: l
             note = f"not analysed: {int((~finite).sum())} of {V} variants have no value (see variants.parquet)"
         elif np.ptp(y) <= 1e-12 * max(1.0, float(np.max(np.abs(y)))):
             note = "not analysed: the figure of merit does not vary"
+        elif method == "rbd-fast" and V <= 2 * RBD_HARMONICS:
+            note = f"not analysed: RBD-FAST needs more than {2 * RBD_HARMONICS} variants, the study has {V}"
         if note:
             rows += [_row(col, k, method, "-", np.nan, np.nan, spec, int(finite.sum()), note) for k in keys]
             continue

@@ -93,6 +93,47 @@ class SweepResult:
         rows = self.done_rows
         return sorted({str(r[i]) for i in rows if not self.converged[i] and r[i]})
 
+    def to_xarray(self):
+        """The sweep as an :class:`xarray.Dataset` over (amplitude_pp_m, frequency_hz).
+
+        Data variables: ``K`` (complex, N/m; NaN where not converged),
+        ``magnitude_n_per_mm``, ``loss_angle_deg``, ``converged``, and every
+        numeric per-row diagnostic (``min_pressure_pa``, ...).
+
+        Raises
+        ------
+        ValueError
+            When the rows are not a full amplitude x frequency grid.
+        """
+        import xarray as xr  # noqa: PLC0415
+
+        amps = np.unique(self.amplitude_pp_m)
+        freqs = np.unique(self.frequency_hz)
+        A, F = len(amps), len(freqs)
+        if A * F != len(self.K):
+            raise ValueError(f"the {len(self.K)} rows are not a grid of {A} amplitudes x {F} frequencies")
+        ia = np.searchsorted(amps, self.amplitude_pp_m)
+        jf = np.searchsorted(freqs, self.frequency_hz)
+
+        def grid(v, fill):
+            out = np.full((A, F) + np.shape(v)[1:], fill, dtype=np.asarray(v).dtype)
+            out[ia, jf] = v
+            return out
+
+        dims = ("amplitude_pp_m", "frequency_hz")
+        with np.errstate(all="ignore"):
+            data = {"K": (dims, grid(self.K, np.nan + 0j), {"units": "N/m"}),
+                    "magnitude_n_per_mm": (dims, grid(self.magnitude_n_per_mm, np.nan), {"units": "N/mm"}),
+                    "loss_angle_deg": (dims, grid(self.loss_angle_deg, np.nan), {"units": "deg"}),
+                    "converged": (dims, grid(self.converged, False))}
+        for key, v in self.diagnostics.items():
+            v = np.asarray(v) if not isinstance(v, dict) else None
+            if v is not None and v.ndim == 1 and len(v) == len(self.K) and v.dtype.kind in "fiub":
+                data[key] = (dims, grid(v.astype(float) if v.dtype.kind == "f" else v,
+                                        np.nan if v.dtype.kind == "f" else 0))
+        return xr.Dataset(data, coords={"amplitude_pp_m": amps, "frequency_hz": freqs},
+                          attrs={"model": self.model, "method": self.method})
+
     def warning_summary(self) -> list[tuple[str, int, str]]:
         """``(kind, count, first message)`` of the per-point warnings of the computed rows."""
         w = self.diagnostics.get("warnings")
