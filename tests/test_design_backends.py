@@ -1,0 +1,111 @@
+"""A study gives the same numbers on every backend, and a worker killed mid-study costs only its task.
+
+Backends: this process, local worker processes (``--jobs``), a local Dask
+cluster (``--scheduler local``). The kill tests SIGKILL a worker process
+while it is solving a task (known from the task log every task appends to
+when it starts, and from the results received so far) and check that every
+variant is still computed, equal to the uninterrupted run, and that only the
+killed task was started twice.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import textwrap
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from bushframe.design import DaskBackend, ProcessBackend, SerialBackend, load_study, run_study
+
+from conftest import MODEL_DEFS
+
+pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+
+STUDY = f"""
+sweep: 1
+name: backends
+model: {MODEL_DEFS / "IV-1.yaml"}
+parameters:
+  k_r: {{tolerance: 10 %}}
+  I_i: {{tolerance: 10 %}}
+  eta_c: {{tolerance: 10 %}}
+  A_x: {{tolerance: 5 %}}
+sampling: {{method: saltelli, samples: 2, seed: 5}}
+amplitudes: [0.1 mm, 2 mm]
+frequencies: {{start: 2 Hz, stop: 40 Hz, step: 2 Hz}}
+solver: {{method: hb, settings: {{k_tol: 1.0e-4}}}}
+merit: {{frequencies: [10 Hz]}}
+execution: {{variants_per_task: 2}}
+"""
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    p = tmp_path_factory.mktemp("study") / "study.yaml"
+    p.write_text(textwrap.dedent(STUDY).lstrip())
+    return load_study(p)
+
+
+@pytest.fixture(scope="module")
+def serial(study, tmp_path_factory):
+    out = tmp_path_factory.mktemp("serial")
+    run_study(study[0], study[1], out, backend=SerialBackend())
+    return out
+
+
+def _same_outputs(a: Path, b: Path) -> None:
+    for name in ("variants.parquet", "points.parquet"):
+        ta, tb = pq.read_table(a / name), pq.read_table(b / name)
+        assert ta.equals(tb), name
+    assert (a / "variants.parquet").read_bytes() == (b / "variants.parquet").read_bytes()
+    assert (a / "sensitivity.csv").read_text() == (b / "sensitivity.csv").read_text()
+
+
+def test_local_dask_cluster_and_processes_give_identical_variants(study, serial, tmp_path):
+    run_study(*study, tmp_path / "dask", backend=DaskBackend("local", jobs=2))
+    run_study(*study, tmp_path / "proc", backend=ProcessBackend(2))
+    _same_outputs(tmp_path / "dask", tmp_path / "proc")
+    _same_outputs(tmp_path / "dask", serial)
+    assert pq.read_table(serial / "variants.parquet").num_rows == 12   # 2 x (4 + 2) Saltelli variants
+
+
+def _killer(log: Path, state: dict):
+    """``on_task`` hook: once, SIGKILL a worker whose last started task has not finished (it is solving it)."""
+    finished: set = set()
+
+    def on_task(res, backend):
+        finished.add(res["task"])
+        if state.get("victim"):
+            return
+        starts = [line.split() for line in log.read_text().splitlines()]
+        last_by_pid = {int(pid): int(task) for task, pid, _ in starts}
+        busy = {pid: task for pid, task in last_by_pid.items() if task not in finished}
+        if busy:
+            pid, task = next(iter(busy.items()))
+            os.kill(pid, signal.SIGKILL)
+            state.update(victim=pid, task=task)
+    return on_task
+
+
+@pytest.mark.parametrize("kind", ["processes", pytest.param("dask", marks=pytest.mark.slow)])
+def test_killed_worker_costs_only_its_task(study, serial, tmp_path, kind):
+    log = tmp_path / "tasks.log"
+    state: dict = {}
+    backend = ProcessBackend(2) if kind == "processes" else DaskBackend("local", jobs=2)
+    res = run_study(*study, tmp_path / "out", backend=backend, on_task=_killer(log, state), task_log=str(log))
+    assert state.get("victim"), "no worker was solving a task when the first results came in"
+    starts = [line.split() for line in log.read_text().splitlines()]
+    count: dict = {}
+    for task, pid, _ in starts:
+        count[int(task)] = count.get(int(task), 0) + 1
+    n_tasks = 6
+    assert sorted(count) == list(range(n_tasks))
+    assert count[state["task"]] == 2   # started on the killed worker, recomputed elsewhere
+    assert all(c == 1 for t, c in count.items() if t != state["task"])   # nothing else was recomputed
+    assert (res.status == "ok").all()
+    _same_outputs(tmp_path / "out", serial)   # every variant equal to the uninterrupted run
+    if kind == "processes":
+        assert [loss["pid"] for loss in res.record["worker_losses"]] == [state["victim"]]
