@@ -10,6 +10,7 @@ nav:
       - Author a model variant: tutorials/dual-track.md
       - Write an element plugin: tutorials/plugin.md
       - Fit a model to measurements: tutorials/fitting.md
+      - Design and tolerance studies: tutorials/design-study.md
   - Theory: theory.md
   - Architecture: architecture.md
   - Command line: cli.md

@@ -166,10 +166,10 @@ def solve_task(ctx: TaskContext, task: int, variant_ids: np.ndarray, values: np.
         not converged), ``converged``, ``reason_code``, ``reason`` (per point),
         ``p_min_pa`` (n, A, F), ``K_static`` (n, A) [N/m], ``status`` and
         ``status_reason`` (n,), ``merits`` (name -> (n, A) or (n, A, N)),
-        ``pid``, ``elapsed_s``.
+        ``pid``, ``elapsed_s`` (wall) and ``cpu_s`` (CPU time of the thread that solved it).
     """
     _log_start(ctx, task)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     values = np.atleast_2d(np.asarray(values, dtype=float))
     n, A, F = len(values), len(ctx.amplitudes_m), len(ctx.frequencies_hz)
     amp, freq = ctx.rows()
@@ -203,7 +203,7 @@ def solve_task(ctx: TaskContext, task: int, variant_ids: np.ndarray, values: np.
             "converged": conv.reshape(n, A, F), "reason_code": code.reshape(n, A, F),
             "reason": reason.reshape(n, A, F), "p_min_pa": pmin.reshape(n, A, F), "K_static": K_static,
             "status": status, "status_reason": status_reason, "merits": merits, "pid": os.getpid(),
-            "elapsed_s": time.perf_counter() - t0}
+            "elapsed_s": time.perf_counter() - t0, "cpu_s": time.thread_time() - c0}
 
 
 def _status(conv, code, reason, bad: dict, amp, freq) -> tuple[np.ndarray, np.ndarray]:
