@@ -109,3 +109,22 @@ def test_killed_worker_costs_only_its_task(study, serial, tmp_path, kind):
     _same_outputs(tmp_path / "out", serial)   # every variant equal to the uninterrupted run
     if kind == "processes":
         assert [loss["pid"] for loss in res.record["worker_losses"]] == [state["victim"]]
+
+
+@pytest.mark.slow
+def test_running_scheduler_by_address_gives_the_same_variants(study, serial, tmp_path):
+    """--scheduler ADDRESS: a scheduler that runs already (here a local one started by the test)."""
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
+        backend = DaskBackend(cluster.scheduler_address, jobs=1)
+        res = run_study(*study, tmp_path / "remote", backend=backend)
+        assert res.record["scheduler"] == cluster.scheduler_address
+    _same_outputs(tmp_path / "remote", serial)
+
+
+def test_unreachable_scheduler_is_a_clear_error():
+    from bushframe.errors import InputError
+
+    with pytest.raises(InputError, match="cannot reach the Dask scheduler"):
+        DaskBackend("tcp://127.0.0.1:9", jobs=1, timeout=2).start()

@@ -46,27 +46,34 @@ def reference(iv1):
     return run(iv1, AMPS, FREQS, "hb", HB, chunk_rows=10)   # the chunks of the runs below, in this process
 
 
-def _kill_one_busy_worker(state):
-    """A progress callback (runs in the parent) that SIGKILLs the first worker child once rows are in flight."""
+def _kill_one_busy_worker(state, log):
+    """A progress callback (runs in the parent): SIGKILL, once, the worker that started a chunk last.
+
+    The workers write their pid to ``log`` when they start a chunk and then sleep 1 s before solving it, so
+    the one that wrote last is busy.
+    """
     def progress(done, total):
-        if state.get("killed") is None and done > 0:
-            kids = psutil.Process(os.getpid()).children()
-            if kids:
-                os.kill(kids[0].pid, signal.SIGKILL)
-                state["killed"] = kids[0].pid
+        if state.get("killed") is None and log.exists():
+            pids = log.read_text().split()
+            if pids:
+                os.kill(int(pids[-1]), signal.SIGKILL)
+                state["killed"] = int(pids[-1])
     return progress
 
 
-def test_killed_worker_reruns_its_chunk_and_the_sweep_completes(iv1, reference, monkeypatch):
+def test_killed_worker_reruns_its_chunk_and_the_sweep_completes(iv1, reference, monkeypatch, tmp_path):
     real = pool_mod.timed
+    log = tmp_path / "starts.log"
 
-    def slow(*a, **k):   # a chunk takes at least 0.3 s, so that the kill lands on a busy worker
-        time.sleep(0.3)
+    def slow(*a, **k):   # inherited by the forked workers: note the pid, then take at least 1 s
+        with open(log, "a") as fh:
+            fh.write(f"{os.getpid()}\n")
+        time.sleep(1.0)
         return real(*a, **k)
 
-    monkeypatch.setattr(pool_mod, "timed", slow)   # inherited by the forked workers
+    monkeypatch.setattr(pool_mod, "timed", slow)
     state: dict = {}
-    res = run(iv1, AMPS, FREQS, "hb", HB, jobs=2, chunk_rows=10, progress=_kill_one_busy_worker(state))
+    res = run(iv1, AMPS, FREQS, "hb", HB, jobs=2, chunk_rows=10, progress=_kill_one_busy_worker(state, log))
     assert state.get("killed"), "no worker was killed"
     assert res.complete and res.converged.all()
     np.testing.assert_array_equal(res.K, reference.K)   # the same numbers as the uninterrupted sweep
@@ -140,7 +147,7 @@ def test_cli_run_jobs_survives_a_killed_worker(tmp_path):
     killed = None
     t0 = time.monotonic()
     while killed is None and time.monotonic() - t0 < 120 and proc.poll() is None:
-        kids = parent.children()
+        kids = [k for k in parent.children() if k.cmdline() == parent.cmdline()]   # the forked workers
         if len(kids) >= 2 and time.monotonic() - t0 > 3:
             killed = kids[0].pid
             os.kill(killed, signal.SIGKILL)

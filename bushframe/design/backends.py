@@ -124,9 +124,10 @@ class DaskBackend(Backend):
 
     name = "dask"
 
-    def __init__(self, address: str = "local", jobs: int = 2, retries: int = 3, key_prefix: str = "bushframe"):
+    def __init__(self, address: str = "local", jobs: int = 2, retries: int = 3, key_prefix: str = "bushframe",
+                 timeout: float = 20.0):
         super().__init__(jobs, retries)
-        self.address, self.key_prefix = address, key_prefix
+        self.address, self.key_prefix, self.timeout = address, key_prefix, float(timeout)
         self.client = self.cluster = None
 
     def describe(self) -> dict:
@@ -149,7 +150,7 @@ class DaskBackend(Backend):
                 self.client = Client(self.cluster)
         else:
             try:
-                self.client = Client(self.address, timeout=20)
+                self.client = Client(self.address, timeout=self.timeout)
             except (OSError, TimeoutError) as exc:
                 raise InputError(f"--scheduler {self.address}: cannot reach the Dask scheduler ({exc})",
                                  file="command line", hint="give a running scheduler's address, e.g. "
