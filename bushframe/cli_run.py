@@ -51,6 +51,21 @@ def _solver_settings(model, meth, flags: dict, assignments: list[str], quiet: bo
     return solver.settings.replace(**changes).validate()
 
 
+def _scalar(raw: str):
+    """A command-line value: an int or float when it reads as one (``1e-4`` too), else a YAML scalar."""
+    import yaml  # noqa: PLC0415
+
+    text = raw.strip()
+    if not text:
+        return None
+    for convert in (int, float):
+        try:
+            return convert(text)
+        except ValueError:
+            pass
+    return yaml.safe_load(text)
+
+
 def _solvers_with(flags: list[str]) -> str:
     """The installed solvers that declare one of the CLI ``flags`` on their settings, as ``a, b``."""
     from .errors import PluginError  # noqa: PLC0415
@@ -83,7 +98,7 @@ def _assignments(settings_type, assignments: list[str]) -> dict:
                              hint=f"settings of this solver: {', '.join(names)}"
                                   + (f"; did you mean {sugg!r}?" if sugg else ""))
         try:
-            out[key] = yaml.safe_load(raw) if raw.strip() else None
+            out[key] = _scalar(raw)
         except yaml.YAMLError:
             raise InputError(f"--solver-setting {text!r}: the value is not a number, word or true/false",
                              file="command line") from None

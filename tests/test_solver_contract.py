@@ -147,3 +147,22 @@ def test_third_party_solver_on_the_command_line(tinysolver, tmp_path):
     listed = subprocess.run([sys.executable, "-m", "bushframe.cli", "solvers"], capture_output=True, text=True,
                             env=env, timeout=120)
     assert listed.returncode == 0 and "scaledtf" in listed.stdout, listed.stderr
+
+
+def test_solver_setting_on_the_command_line_reads_numbers_like_1e_minus_4(tmp_path):
+    """--solver-setting NAME=VALUE: '1e-4' is a number (YAML 1.1 alone would read it as a string)."""
+    from typer.testing import CliRunner
+
+    from bushframe.cli import app
+
+    out = tmp_path / "o"
+    res = CliRunner().invoke(app, ["run", str(IV1), "--method", "hb", "--solver-setting", "k_tol=1e-4",
+                                   "--solver-setting", "continuation=false", "--amplitudes", "1", "--freqs", "5",
+                                   "--out", str(out), "--no-plot", "-q"])
+    assert res.exit_code == 0, res.output
+    import json
+    solver = json.loads((out / "run.json").read_text())["solver"]
+    assert solver["k_tol"] == 1e-4 and solver["continuation"] is False
+    bad = CliRunner().invoke(app, ["run", str(IV1), "--method", "hb", "--solver-setting", "k_tl=1e-4",
+                                   "--out", str(out), "--no-plot"])
+    assert bad.exit_code == 2 and "did you mean 'k_tol'" in bad.output
