@@ -23,6 +23,7 @@ nav:
 
 theme:
   name: material
+  font: false            # system fonts: the site loads nothing from other hosts
   features:
     - navigation.sections
     - navigation.top
@@ -56,9 +57,18 @@ markdown_extensions:
       base_path: ["."]
       check_paths: true
 
+# MathJax is served from the site itself (no CDN), so the equations render
+# offline: the hook installs the version pinned in package-lock.json from the
+# npm registry (`npm ci`) and copies it into SITE/javascripts/mathjax/.
 extra_javascript:
   - javascripts/mathjax.js
-  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
+  - javascripts/mathjax/tex-mml-chtml.js
+
+hooks:
+  - docs/javascripts/mathjax_offline.py
+
+exclude_docs: |
+  javascripts/*.py
 
 plugins:
   - search

@@ -13,7 +13,11 @@ Exit codes (the same for every command):
      OUT/stiffness.partial.csv and OUT/run.partial.json
 ==== =====================================================================
 
-Here: the app and the commands ``run``, ``elements``, ``validate`` and ``plot``.
+Here: the app (with ``--version``) and the commands ``run``, ``elements``,
+``solvers``, ``models``, ``validate`` and ``plot``. A model argument is a file
+or the bare name of a shipped model (``bushframe run IV-1``), a ``--data``
+argument a file or the name of the shipped example data set
+(``measured_dynamic_stiffness.csv``); see :mod:`bushframe.resources`.
 What the commands share (exit codes, consoles, option parsers, the error
 guard, interrupt handling, progress bar) is in :mod:`bushframe.cli_support`,
 the steps of ``run`` in :mod:`bushframe.cli_run`, and the ``fit`` and
@@ -29,9 +33,9 @@ import numpy as np
 import typer
 from rich.markup import escape
 
-from . import cli_run
+from . import __version__, cli_run
 from .cli_support import (EXIT_INPUT, EXIT_INTERNAL, EXIT_INTERRUPT, EXIT_NOT_CONVERGED, EXIT_OK, EXIT_PLUGIN,
-                          err, guard, out, parse_amplitudes, parse_freqs, parse_size)
+                          err, guard, out, parse_amplitudes, parse_freqs, parse_size, say_note)
 from .errors import InputError, PluginError
 
 __all__ = ["app", "main", "parse_freqs", "parse_amplitudes", "parse_size", "EXIT_OK", "EXIT_INTERNAL",
@@ -47,10 +51,39 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=N
                        "  bushframe validate model_defs/IV-1.yaml\n"
                        "  bushframe run model_defs/IV-1.yaml --jobs 2 --data examples/data/measured_dynamic_stiffness.csv\n"
                        "  bushframe plot out/stiffness.csv --data examples/data/measured_dynamic_stiffness.csv\n"
+                       "  bushframe run IV-1 --data measured_dynamic_stiffness.csv   (shipped model and data)\n"
+                       "  bushframe models\n"
                        "  bushframe elements\n\n" + EXIT_CODES_HELP)
 
 QUIET_HELP = "print nothing but errors"
 VERBOSE_HELP = "print settings, chunks, per-point warnings and, on an internal error, the traceback"
+
+
+def _print_version(value: bool) -> None:
+    """``--version``: print ``bushframe X.Y.Z`` (the package's ``__version__``) and exit 0."""
+    if value:
+        out.print(f"bushframe {__version__}")
+        raise typer.Exit(EXIT_OK)
+
+
+@app.callback()
+def _app_options(
+    version: bool = typer.Option(False, "--version", is_eager=True, callback=_print_version,
+                                 help="print the bushframe version and exit"),
+) -> None:
+    # options of the bushframe command itself (before the subcommand); the app's help is given to typer.Typer
+    return None
+
+
+def _data_file(data: Optional[Path], quiet: bool) -> Optional[Path]:
+    """``--data``: the file, or the shipped example data set of that bare name (said in a note)."""
+    if data is None:
+        return None
+    from .resources import resolve_data  # noqa: PLC0415
+
+    found = resolve_data(data)
+    say_note(found.note, quiet)
+    return found.path
 
 
 # ---------------------------------------------------------------------------
@@ -59,7 +92,8 @@ VERBOSE_HELP = "print settings, chunks, per-point warnings and, on an internal e
 
 @app.command(epilog=EXIT_CODES_HELP)
 def run(
-    model_file: Path = typer.Argument(..., help="model file (YAML), e.g. model_defs/IV-1.yaml"),
+    model_file: Path = typer.Argument(..., help="model file (YAML), e.g. model_defs/IV-1.yaml, or the name of "
+                                                "a shipped model (bushframe models), e.g. IV-1"),
     amplitudes: str = typer.Option("0.1,0.5,1.0,2.0", help="peak-to-peak amplitudes [mm], comma list"),
     freqs: str = typer.Option("1:50:1", help="frequencies [Hz]: start:stop:step (stop included) or comma list"),
     method: Optional[str] = typer.Option(None, help="an installed solver (bushframe solvers): tf (linearised "
@@ -73,7 +107,8 @@ def run(
     out_dir: Path = typer.Option(Path("out"), "--out", help="output folder"),
     fmt: str = typer.Option("csv", "--format", help="stiffness table format: csv (stiffness.csv) or json "
                                                     "(stiffness.json, the same rows as objects)"),
-    data: Optional[Path] = typer.Option(None, help="measured data CSV to overlay on the plot"),
+    data: Optional[Path] = typer.Option(None, help="measured data CSV to overlay on the plot (or the shipped "
+                                                   "example measured_dynamic_stiffness.csv)"),
     points_per_period: Optional[int] = typer.Option(None, "--points-per-period",
                                                     help="RK4/GL steps per period N_h (16 to 65536)"),
     tolerance: Optional[float] = typer.Option(None, help="steady-state tolerance, 0 < tol < 1 "
@@ -103,6 +138,7 @@ def run(
     \b
     Examples:
       bushframe run model_defs/IV-1.yaml
+      bushframe run IV-1 --out out          (the shipped model IV-1, from any folder)
       bushframe run model_defs/IV-1.yaml --jobs 2 --data examples/data/measured_dynamic_stiffness.csv
       bushframe run model_defs/II.yaml --amplitudes 0.1 --freqs 1:50:0.5 --set eta_c=3e4
       bushframe run model_defs/IV-1.yaml --set 'mu_c=8 N' --points-per-period 256 --format json
@@ -113,8 +149,10 @@ def run(
         n_jobs = cli_run.check_run_options(fmt, method, jobs)
         flags = {"--points-per-period": points_per_period, "--tolerance": tolerance, "--max-periods": max_periods,
                  "--history": history}
+        data = _data_file(data, quiet)
         setup = cli_run.setup_run(model_file, amplitudes, freqs, method, set_, data, flags, solver_setting,
                                   n_jobs, chunk_rows, max_memory, quiet)
+        say_note(setup.model.source.note, quiet)
         cli_run.check_out_dir(out_dir)
         cli_run.announce_run(setup, model_file, quiet, verbose)
         extra = cli_run.run_record(setup, amplitudes, freqs, set_, fmt, chunk_rows, no_plot, data)
@@ -213,8 +251,57 @@ def solvers(
 
 
 @app.command(epilog=EXIT_CODES_HELP)
+def models(
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="print only the model names"),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="also print each model's file"),
+):
+    """List the shipped models (found by name: bushframe run IV-1) with the first sentence of their description.
+
+    bushframe's own models and those of installed packages that register a
+    folder of model files in the "bushframe.models" entry-point group. A file
+    of the same name in the current folder wins over a shipped model. Exits
+    with 4 when a package's model folder cannot be read (it is listed with
+    its error).
+
+    \b
+    Examples:
+      bushframe models
+      bushframe run IV-1 --out out
+      bushframe validate II
+    """
+    from rich.table import Table  # noqa: PLC0415
+
+    from .resources import example_data_sets, model_collections  # noqa: PLC0415
+
+    status = EXIT_OK
+    with guard(verbose):
+        collections = model_collections()
+        if quiet:
+            for coll in collections:
+                for m in coll.models:
+                    out.print(m.name)
+                status = EXIT_PLUGIN if coll.error else status
+            raise typer.Exit(status)
+        table = Table(title="bushframe models")
+        for col in ("name", "description", "from") + (("file",) if verbose else ()):
+            table.add_column(col)
+        for coll in collections:
+            if coll.error:
+                table.add_row("-", f"failed: {coll.error}", coll.distribution, *(("",) if verbose else ()))
+                status = EXIT_PLUGIN
+            for m in coll.models:
+                who = coll.distribution if coll.distribution == coll.name else f"{coll.distribution} ({coll.name})"
+                table.add_row(m.name, m.description(), who, *((str(m.path),) if verbose else ()))
+        out.print(table)
+        for data in example_data_sets():
+            out.print(f"example data set: {data.name} (give --data {data.name}; "
+                      + (f"{data}" if verbose else "bushframe models --verbose shows where") + ")")
+    raise typer.Exit(status)
+
+
+@app.command(epilog=EXIT_CODES_HELP)
 def validate(
-    model_file: Path = typer.Argument(..., help="model file (YAML)"),
+    model_file: Path = typer.Argument(..., help="model file (YAML), or the name of a shipped model (IV-1)"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing; only the exit code tells"),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="also list the parameters and elements"),
 ):
@@ -227,12 +314,15 @@ def validate(
     \b
     Examples:
       bushframe validate model_defs/IV-1.yaml
+      bushframe validate IV-2                (a shipped model)
       bushframe validate my_bushing.yaml --verbose
     """
     from .model import load_model  # noqa: PLC0415
 
     with guard(verbose):
         m = load_model(model_file)
+        say_note(m.source.note, quiet)
+        model_file = Path(m.path)
         asm = m.assembly()
         prep = asm.prepare(m.parameters.evaluate(np.array([1e-3])), 1)
         y_rest = asm.rest_unknowns(prep)
@@ -300,6 +390,7 @@ def plot(
     with guard(verbose):
         curves = load_curves(stiffness, model=model)
         measured = None
+        data = _data_file(data, quiet)
         if data is not None:
             from .data import load_measured  # noqa: PLC0415
             measured = load_measured(data)

@@ -14,7 +14,8 @@ from typing import List, Optional
 
 import typer
 
-from .cli_support import EXIT_INTERRUPT, EXIT_NOT_CONVERGED, err, fail, guard, interrupts_deferred, parse_amplitudes
+from .cli_support import (EXIT_INTERRUPT, EXIT_NOT_CONVERGED, err, fail, guard, interrupts_deferred, parse_amplitudes,
+                          say_note)
 
 __all__ = ["register", "fit_command", "study_command", "parse_vary"]
 
@@ -157,8 +158,10 @@ def _report_fit(res, paths: dict, quiet: bool) -> None:
 
 
 def fit_command(
-    model_file: Path = typer.Argument(..., help="model file (YAML), e.g. model_defs/II.yaml"),
-    data: Path = typer.Option(..., "--data", help="measured dynamic stiffness CSV"),
+    model_file: Path = typer.Argument(..., help="model file (YAML), e.g. model_defs/II.yaml, or the name of a "
+                                                "shipped model (bushframe models), e.g. II"),
+    data: Path = typer.Option(..., "--data", help="measured dynamic stiffness CSV (or the shipped example "
+                                                  "measured_dynamic_stiffness.csv)"),
     vary: Optional[str] = typer.Option(None, help="free parameters, comma list (overrides 'vary: true' of the "
                                                   "model file); a table name frees all its entries, "
                                                   "A_x@0.1mm one entry"),
@@ -195,9 +198,15 @@ def fit_command(
     from .errors import BushframeError  # noqa: PLC0415
     from .fit import fit, write_fit  # noqa: PLC0415
 
+    from .resources import resolve_data  # noqa: PLC0415
+
     try:
+        found = resolve_data(data)
+        say_note(found.note, quiet)
+        data = found.path
         setup = _setup_fit(model_file, data, vary, method, max_nfev, amplitudes, k0, set_, points_per_period,
                            tolerance, max_periods)
+        say_note(setup.model.source.note, quiet)
         if not quiet:
             err.print(f"fitting model {setup.model.name} ({model_file}) to {data} ({len(setup.measured)} points), "
                       f"method {setup.method}" + (", per amplitude" if per_amplitude else ""))
@@ -216,7 +225,8 @@ def fit_command(
 
 
 def study_command(
-    data: Path = typer.Option(..., "--data", help="measured dynamic stiffness CSV"),
+    data: Path = typer.Option(..., "--data", help="measured dynamic stiffness CSV (or the shipped example "
+                                                  "measured_dynamic_stiffness.csv)"),
     out_dir: Path = typer.Option(Path("study-out"), "--out", help="output folder (report.md and figures)"),
     quick: bool = typer.Option(False, "--quick", help="fewer frequencies, iterations and time steps (smoke run)"),
     method: Optional[str] = typer.Option(None, help="evaluation of the nonlinear models: hb or rk4gl "
@@ -231,8 +241,11 @@ def study_command(
     Example:
 
       bushframe study --data examples/data/measured_dynamic_stiffness.csv --out study
+
+      bushframe study --data measured_dynamic_stiffness.csv --quick --out study   (the shipped data, any folder)
     """
     from .errors import BushframeError  # noqa: PLC0415
+    from .resources import resolve_data  # noqa: PLC0415
     from .study import run_study  # noqa: PLC0415
 
     def log(msg: str) -> None:
@@ -241,6 +254,9 @@ def study_command(
 
     try:
         with guard(verbose):
+            found = resolve_data(data)
+            say_note(found.note, quiet)
+            data = found.path
             res = run_study(data, out_dir, quick=quick, method=method, models_dir=models, log=log)
     except (BushframeError, KeyError) as exc:
         fail(exc)

@@ -20,7 +20,7 @@ from .errors import BushframeError, InputError, PluginError
 
 __all__ = ["EXIT_OK", "EXIT_INTERNAL", "EXIT_INPUT", "EXIT_NOT_CONVERGED", "EXIT_PLUGIN", "EXIT_INTERRUPT",
            "err", "out", "parse_freqs", "parse_amplitudes", "parse_size", "fail", "internal_error", "guard",
-           "sigterm_as_interrupt", "interrupts_deferred", "ProgressBar"]
+           "sigterm_as_interrupt", "interrupts_deferred", "ProgressBar", "say_note"]
 
 EXIT_OK, EXIT_INPUT, EXIT_NOT_CONVERGED, EXIT_PLUGIN, EXIT_INTERRUPT = 0, 2, 3, 4, 130
 EXIT_INTERNAL = 1
@@ -29,6 +29,16 @@ EXIT_INTERNAL = 1
 err = Console(stderr=True, highlight=False, markup=False, soft_wrap=True)
 #: Command output proper (stdout): element tables, validation results.
 out = Console(highlight=False, markup=False, soft_wrap=True)
+
+
+def say_note(text: str, quiet: bool = False) -> None:
+    """Print ``note: TEXT`` on stderr (nothing when ``text`` is empty or with --quiet).
+
+    Used for the file a bare model or data name was resolved to
+    (:mod:`bushframe.resources`).
+    """
+    if text and not quiet:
+        err.print(f"[yellow]note:[/] {escape(text)}", markup=True)
 
 
 # ---------------------------------------------------------------------------

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import copy
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,6 +12,7 @@ import numpy as np
 from .assembler import Assembly
 from .errors import InputError
 from .network import Network
+from .resources import Resolved, resolve_model
 from .schema import check_parameter_bounds, load_network
 from .units import parse_quantity, split_quantity
 from .yamlio import did_you_mean
@@ -20,6 +22,8 @@ __all__ = ["Model", "load_model", "parse_assignment", "parse_assignment_text", "
 #: Vapour pressure of the working fluid when the model file gives none [Pa]
 #: (water-glycol at room temperature, about 2.3 kPa): the cavitation warning threshold.
 DEFAULT_VAPOUR_PRESSURE_PA = 2.3e3
+
+_log = logging.getLogger("bushframe")
 
 
 @dataclass
@@ -35,12 +39,16 @@ class Model:
         Hash of the model file's text.
     overrides : dict of str to float
         Parameters set after loading (``--set``), SI.
+    source : Resolved or None
+        How :func:`load_model` found the file (``source.note`` says so when a
+        bare name was resolved to a shipped model, or a file here won over one).
     """
 
     network: Network
     path: str = "<python>"
     sha256: str = ""
     overrides: dict | None = None
+    source: Resolved | None = None
 
     @property
     def name(self) -> str:
@@ -93,7 +101,7 @@ class Model:
         """A copy whose parameters can be changed without touching this model."""
         net = copy.copy(self.network)
         net.parameters = self.network.parameters.copy()
-        m = Model(net, self.path, self.sha256, dict(self.overrides or {}))
+        m = Model(net, self.path, self.sha256, dict(self.overrides or {}), self.source)
         m._asm = None
         if getattr(self, "_asm", None) is not None:
             m._asm = copy.copy(self._asm)
@@ -302,7 +310,12 @@ def load_model(path: str | Path, overrides: dict[str, float | str] | None = None
     Parameters
     ----------
     path : str or Path
-        Model file (``model_defs/IV-1.yaml``). Only plain YAML is read (no
+        Model file (``model_defs/IV-1.yaml``), or the bare name of a shipped
+        model (``IV-1``: bushframe's own, or one a package registers in the
+        ``bushframe.models`` entry-point group; see :mod:`bushframe.resources`).
+        A file of that name (or with ``.yaml`` added) in the current folder
+        wins; ``Model.source.note`` says which file was used and is logged
+        (logger ``bushframe``, level INFO). Only plain YAML is read (no
         tags, no code); every problem raises one :class:`~bushframe.errors.InputError`
         with the file, line and column, the offending value and what is allowed.
     overrides : dict, optional
@@ -321,9 +334,14 @@ def load_model(path: str | Path, overrides: dict[str, float | str] | None = None
     --------
     >>> from bushframe.model import load_model
     >>> m = load_model("model_defs/IV-1.yaml", {"mu_c": "8 N"})
+    >>> m = load_model("IV-1")   # the shipped model, from any folder
     """
-    net, digest = load_network(path)
-    m = Model(net, str(path), digest, {})
+    source = resolve_model(path)
+    if source.note:
+        _log.info(source.note)
+    net, digest = load_network(source.path)
+    shown = str(path) if source.path == Path(path) else str(source.path)
+    m = Model(net, shown, digest, {}, source)
     m.assembly()  # topology and structural checks now, located in the file
     if overrides:
         si = {str(k): _override_si(m, str(k), v, "--set") for k, v in overrides.items()}

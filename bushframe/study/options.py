@@ -22,10 +22,6 @@ TABLE2_ORDER = ("A_x", "k_c", "eta_c", "alpha_c", "k_r", "eta_r", "alpha_r", "I_
 TABLE2_UNITS = {"A_x": "m^2", "k_c": "N/m", "eta_c": "N s^a/m", "alpha_c": "-", "k_r": "N/m",
                 "eta_r": "N s^a/m", "alpha_r": "-", "I_i": "kg/m^4", "R_i": "N s/m^5", "A_c": "m^2"}
 
-#: The ``bushframe`` package folder (holds ``model_defs`` when installed).
-_PACKAGE_DIR = Path(__file__).resolve().parents[1]
-
-
 @dataclass
 class StudyOptions:
     """Sizes of the study (``quick()`` gives a smoke-test run).
@@ -172,14 +168,19 @@ class StudyRun:
 
 
 def find_models_dir(models_dir: str | Path | None = None) -> Path:
-    """Folder holding the model files I.yaml ... IV-2.yaml (default: the shipped ``model_defs``)."""
-    cands = [Path(models_dir)] if models_dir else [_PACKAGE_DIR / "model_defs",
-                                                    _PACKAGE_DIR.parent / "model_defs",
-                                                    Path.cwd() / "model_defs"]
-    for c in cands:
-        if all((c / f"{n}.yaml").is_file() for n in MODEL_NAMES):
-            return c
-    missing = [n for n in MODEL_NAMES if not (cands[0] / f"{n}.yaml").is_file()]
-    raise InputError(f"no model files {', '.join(m + '.yaml' for m in missing)} in {cands[0]}",
-                     file=str(cands[0]), hint="give --models DIR with I.yaml, II.yaml, III.yaml, IV-0.yaml, "
-                                               "IV-1.yaml and IV-2.yaml")
+    """Folder holding the model files I.yaml ... IV-2.yaml (default: the shipped ``model_defs``).
+
+    The default is bushframe's own installed model folder
+    (:func:`bushframe.resources.builtin_models_dir`, read through
+    ``importlib.resources``), so the study runs from an installed wheel in
+    any folder.
+    """
+    from ..resources import builtin_models_dir  # noqa: PLC0415
+
+    folder = Path(models_dir) if models_dir else builtin_models_dir()
+    missing = [n for n in MODEL_NAMES if not (folder / f"{n}.yaml").is_file()]
+    if missing:
+        raise InputError(f"no model files {', '.join(m + '.yaml' for m in missing)} in {folder}",
+                         file=str(folder), hint="give --models DIR with I.yaml, II.yaml, III.yaml, IV-0.yaml, "
+                                                "IV-1.yaml and IV-2.yaml")
+    return folder

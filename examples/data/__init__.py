@@ -1,0 +1,1 @@
+"""The example data set, installed as the data package ``bushframe.example_data``."""
