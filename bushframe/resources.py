@@ -47,6 +47,9 @@ BUILTIN_MODELS_PACKAGE = "bushframe.model_defs"
 EXAMPLE_DATA_PACKAGE = "bushframe.example_data"
 
 _MODEL_SUFFIXES = (".yaml", ".yml")
+#: Where the two data packages live in a source tree (the fallback when they cannot be imported: running
+#: from a clone that is not installed, or an editable install made before they existed).
+_SOURCE_FOLDERS = {BUILTIN_MODELS_PACKAGE: ("model_defs",), EXAMPLE_DATA_PACKAGE: ("examples", "data")}
 _collections: list | None = None
 _extracted: list[str] = []  # temporary folders of resources that were not plain files (zip imports)
 
@@ -170,7 +173,13 @@ def _package_folder(package: str) -> Path:
     ImportError
         The package cannot be imported.
     """
-    root = importlib.resources.files(package)
+    try:
+        root = importlib.resources.files(package)
+    except ModuleNotFoundError:
+        source = Path(__file__).resolve().parents[1].joinpath(*_SOURCE_FOLDERS.get(package, ("\0",)))
+        if package in _SOURCE_FOLDERS and source.is_dir():
+            return source
+        raise
     if isinstance(root, Path):
         return root
     spec = importlib.util.find_spec(package)
@@ -187,8 +196,9 @@ def _package_folder(package: str) -> Path:
 
 def _read_collection(ep: md.EntryPoint) -> ModelCollection:
     dist = getattr(ep, "dist", None)
-    dist_name = dist.metadata["Name"] if dist is not None else "?"
     package = ep.value.split(":")[0].strip()
+    dist_name = dist.metadata["Name"] if dist is not None else ("bushframe" if package == BUILTIN_MODELS_PACKAGE
+                                                                else "?")
     try:
         folder = _package_folder(package)
         files = sorted(p for p in folder.iterdir() if p.suffix in _MODEL_SUFFIXES and p.is_file())
@@ -209,6 +219,9 @@ def model_collections() -> list[ModelCollection]:
             key = (ep.name, ep.value)
             if key not in seen:  # the same distribution seen twice on sys.path
                 seen[key] = _read_collection(ep)
+        if not any(c.package == BUILTIN_MODELS_PACKAGE for c in seen.values()):  # metadata older than the group
+            seen[("bushframe", BUILTIN_MODELS_PACKAGE)] = _read_collection(
+                md.EntryPoint("bushframe", BUILTIN_MODELS_PACKAGE, MODEL_GROUP))
         _collections = sorted(seen.values(), key=lambda c: (c.name != "bushframe", c.name))
     return _collections
 

@@ -5,10 +5,14 @@ from pathlib import Path
 
 import pytest
 
+from bushframe.resources import builtin_models_dir, example_data_dir
+
 ROOT = Path(__file__).resolve().parents[1]
-MODEL_DEFS = ROOT / "model_defs"
+#: The model files and the data set as installed (the repository's model_defs/ and examples/data/ through an
+#: editable install, the wheel's copies otherwise), so tests that use only these also run outside the clone.
+MODEL_DEFS = builtin_models_dir()
 MODEL_NAMES = ["I", "II", "III", "IV-0", "IV-1", "IV-2"]
-DATA_CSV = ROOT / "examples" / "data" / "measured_dynamic_stiffness.csv"
+DATA_CSV = example_data_dir() / "measured_dynamic_stiffness.csv"
 
 
 def interrupt_after(k: int):

@@ -1,0 +1,1 @@
+"""A tiny third-party package of bushframe model files (packaging tests)."""
