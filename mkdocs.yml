@@ -6,6 +6,7 @@ strict: true
 nav:
   - Home: index.md
   - Getting started: getting-started.md
+  - Installing: install.md
   - Tutorials:
       - Author a model variant: tutorials/dual-track.md
       - Write an element plugin: tutorials/plugin.md
