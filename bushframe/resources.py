@@ -34,7 +34,7 @@ from pathlib import Path
 
 from .errors import InputError
 
-__all__ = ["MODEL_GROUP", "BUILTIN_MODELS_PACKAGE", "EXAMPLE_DATA_PACKAGE", "ShippedModel", "ModelCollection",
+__all__ = ["MODEL_GROUP", "BUILTIN_MODELS_PACKAGE", "EXAMPLE_DATA_PACKAGE", "ShippedFile", "ModelCollection",
            "Resolved", "model_collections", "shipped_models", "find_shipped_model", "resolve_model",
            "builtin_models_dir", "example_data_dir", "example_data_sets", "resolve_data", "first_sentence",
            "refresh"]
@@ -55,31 +55,35 @@ _extracted: list[str] = []  # temporary folders of resources that were not plain
 
 
 @dataclass(frozen=True)
-class ShippedModel:
-    """One model file shipped by an installed package.
+class ShippedFile:
+    """One file shipped by an installed package: a model file, or the example data set.
 
     Attributes
     ----------
     name : str
-        The name it is found by: the file stem (``IV-1``).
+        The name it is found by: the file stem for a model (``IV-1``), the
+        file name for a data set.
     path : Path
         The file.
     collection : str
         The entry-point name of its collection (``bushframe``).
     distribution : str
         The distribution that ships it (``bushframe``).
+    kind : str
+        ``model`` or ``example data set``, for messages.
     """
 
     name: str
     path: Path
     collection: str
     distribution: str
+    kind: str = "model"
 
     @property
     def origin(self) -> str:
         """``the shipped model IV-1 of bushframe``, for messages."""
         who = self.distribution if self.distribution == self.collection else f"{self.distribution} ({self.collection})"
-        return f"the shipped model {self.name} of {who}"
+        return f"the shipped {self.kind} {self.name} of {who}"
 
     def description(self) -> str:
         """The first sentence of the file's ``description:`` ("" when it has none or cannot be read)."""
@@ -105,7 +109,7 @@ class ModelCollection:
         The package holding the ``*.yaml`` files.
     distribution : str
         The distribution that registers it.
-    models : tuple of ShippedModel
+    models : tuple of ShippedFile
         Its models, sorted by name.
     error : str or None
         Why the package could not be read (then ``models`` is empty).
@@ -128,9 +132,9 @@ class Resolved:
         The file to read.
     requested : str
         What was asked for (``IV-1``).
-    shipped : ShippedModel or None
+    shipped : ShippedFile or None
         The shipped file used, when the name was not a file here.
-    shadowed : ShippedModel or None
+    shadowed : ShippedFile or None
         A shipped file of that name that a file in the current folder won over.
     note : str
         One sentence saying which file was used when a shipped file was
@@ -139,8 +143,8 @@ class Resolved:
 
     path: Path
     requested: str
-    shipped: ShippedModel | None = None
-    shadowed: ShippedModel | None = None
+    shipped: ShippedFile | None = None
+    shadowed: ShippedFile | None = None
     note: str = field(default="", compare=False)
 
 
@@ -206,7 +210,7 @@ def _read_collection(ep: md.EntryPoint) -> ModelCollection:
         return ModelCollection(ep.name, package, dist_name,
                                error=f"model collection {ep.name!r} ({package}, from {dist_name}) cannot be read: "
                                      f"{type(exc).__name__}: {exc}")
-    models = tuple(ShippedModel(p.stem, p, ep.name, dist_name) for p in files)
+    models = tuple(ShippedFile(p.stem, p, ep.name, dist_name) for p in files)
     return ModelCollection(ep.name, package, dist_name, models)
 
 
@@ -226,9 +230,9 @@ def model_collections() -> list[ModelCollection]:
     return _collections
 
 
-def shipped_models() -> dict[str, list[ShippedModel]]:
+def shipped_models() -> dict[str, list[ShippedFile]]:
     """Model name -> the shipped files of that name (more than one when two packages ship it)."""
-    out: dict[str, list[ShippedModel]] = {}
+    out: dict[str, list[ShippedFile]] = {}
     for coll in model_collections():
         for m in coll.models:
             out.setdefault(m.name, []).append(m)
@@ -246,7 +250,7 @@ def _model_stem(text: str) -> str:
     return p.stem if p.suffix in _MODEL_SUFFIXES else text
 
 
-def find_shipped_model(name: str) -> ShippedModel | None:
+def find_shipped_model(name: str) -> ShippedFile | None:
     """The shipped model called ``name`` (``IV-1`` or ``IV-1.yaml``), None when no package ships it.
 
     Raises
@@ -352,14 +356,14 @@ def resolve_data(path: str | os.PathLike) -> Resolved:
         return Resolved(local, text)
     stem = local.stem if local.suffix == ".csv" else text
     shipped_path = next((p for p in example_data_sets() if p.stem == stem), None)
-    shipped = ShippedModel(shipped_path.name, shipped_path, "bushframe", "bushframe") if shipped_path else None
+    shipped = (ShippedFile(shipped_path.name, shipped_path, "bushframe", "bushframe", "example data set")
+               if shipped_path else None)
     if local.is_file():
         same = shipped is not None and local.resolve() == shipped.path.resolve()
-        note = (f"{text}: using the file in the current folder ({local.resolve()}), not the shipped example data "
-                f"set ({shipped.path})" if shipped and not same else "")
+        note = (f"{text}: using the file in the current folder ({local.resolve()}), not {shipped.origin} "
+                f"({shipped.path})" if shipped and not same else "")
         return Resolved(local, text, None, shipped, note)
     if shipped is None:
         return Resolved(local, text)
     return Resolved(shipped.path, text, shipped, None,
-                    f"{text}: no such file in the current folder; using the example data set shipped with "
-                    f"bushframe ({shipped.path})")
+                    f"{text}: no such file in the current folder; using {shipped.origin} ({shipped.path})")

@@ -157,7 +157,8 @@ def test_a_file_here_wins_and_the_note_says_which(empty_folder):
         assert "using the file in the current folder" in m.source.note and str(shipped) in m.source.note
     assert load_model(shipped).parameters["mu_c"].value == 4.0
     # a file named exactly as given wins too
-    (empty_folder / "II").write_text((builtin_models_dir() / "II.yaml").read_text().replace("name: II", "name: II-here"))
+    text = (builtin_models_dir() / "II.yaml").read_text()
+    (empty_folder / "II").write_text(text.replace("name: II", "name: II-here"))
     assert load_model("II").name == "II-here"
 
 
@@ -273,7 +274,8 @@ def test_the_study_finds_the_shipped_models(tmp_path):
 
 def test_the_example_data_set_is_shipped(empty_folder):
     found = resolve_data(DATA_NAME)
-    assert found.path == example_data_dir() / DATA_NAME and "example data set shipped with bushframe" in found.note
+    assert found.path == example_data_dir() / DATA_NAME
+    assert f"the shipped example data set {DATA_NAME} of bushframe" in found.note
     data = load_measured(found.path)
     assert len(data) == 200 and data.K0 == pytest.approx(1.2e6)     # the sidecar ships next to it
     assert resolve_data("measured_dynamic_stiffness").path == found.path
