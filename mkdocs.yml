@@ -6,6 +6,7 @@ strict: true
 nav:
   - Home: index.md
   - Getting started: getting-started.md
+  - Installing: install.md
   - Tutorials:
       - Author a model variant: tutorials/dual-track.md
       - Write an element plugin: tutorials/plugin.md
@@ -24,6 +25,7 @@ nav:
 
 theme:
   name: material
+  font: false            # system fonts: the site loads nothing from other hosts
   features:
     - navigation.sections
     - navigation.top
@@ -57,9 +59,18 @@ markdown_extensions:
       base_path: ["."]
       check_paths: true
 
+# MathJax is served from the site itself (no CDN), so the equations render
+# offline: the hook installs the version pinned in package-lock.json from the
+# npm registry (`npm ci`) and copies it into SITE/javascripts/mathjax/.
 extra_javascript:
   - javascripts/mathjax.js
-  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
+  - javascripts/mathjax/tex-mml-chtml.js
+
+hooks:
+  - docs/javascripts/mathjax_offline.py
+
+exclude_docs: |
+  javascripts/*.py
 
 plugins:
   - search
