@@ -3,18 +3,22 @@
 * Random valid networks built from the shipped elements assemble, are
   passive, and their small-amplitude steady state equals the transfer
   function: harmonic balance to 1e-4, RK4/GL within its Grünwald-Letnikov
-  error (see :func:`test_random_network_rk4gl_matches_transfer_function`).
+  error (see :func:`test_random_network_rk4gl_matches_transfer_function`:
+  the cases are drawn where RK4's step resolves the network, and the share
+  that reaches the comparison is asserted and printed, ``-rP``); at a step
+  that does not, RK4/GL refuses or warns.
 * Random mutations of the shipped model files and of the data file never
   produce a traceback: the result is valid or one located
   :class:`~bushframe.errors.BushframeError`.
 
 Budget (``max_examples``, all ``derandomize=True`` so CI is reproducible):
-networks 100 (HB) + 20 (RK4/GL), model-file mutations 1000 (API) + 150 (CLI),
-data-file mutations 800: 2070 inputs, about 30 s on the 2-core CI machine.
+networks 100 (HB) + 60 (RK4/GL) + 20 (RK4/GL, coarse steps), model-file mutations 1000
+(API) + 150 (CLI), data-file mutations 800: 2130 inputs, about 35 s on the 2-core CI machine.
 """
 from __future__ import annotations
 
 import re
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -29,6 +33,7 @@ from bushframe.gl import gl_symbol
 from bushframe.model import Model, load_model
 from bushframe.schema import network_from_data
 from bushframe.solvers.rk4gl import RK4GLSettings
+from bushframe.solvers.rk4gl.stability import linear_stability
 from bushframe.sweep import run
 from bushframe.yamlio import load_yaml
 
@@ -177,47 +182,145 @@ def test_random_network_assembles_is_passive_and_hb_matches_tf(net, f1, f2):
 
 
 N_H = 32
+RK_SETTINGS = RK4GLSettings(points_per_period=N_H, tolerance=1e-6, max_periods=800)
+#: Candidate excitation frequencies [Hz] of the RK4/GL cases (log-spaced; 0.5-2 Hz only for coarse steps).
+F_CANDIDATES = np.geomspace(0.5, 40.0, 25)
+#: |lambda h| up to which a case is "comparable": below RK4_ACCURACY_LIMIT (1.5) with a margin for the
+#: candidate grid (lambda h falls with the frequency, so every f above an admissible candidate is admissible).
+LAMBDA_H_COMPARABLE = 1.35
+#: Smallest share of the generated RK4/GL cases that must reach the comparison with the transfer function.
+MIN_COMPARED_SHARE = 0.9
 
 
-@settings(max_examples=20, **FAST)
-@given(net=networks(), f=st.floats(2.0, 40.0))
-def test_random_network_rk4gl_matches_transfer_function(net, f):
-    """RK4/GL at N_h = 32 against the transfer function, with a tolerance from the GL error.
+def _step_stability(m: Model, freqs) -> tuple[np.ndarray, np.ndarray]:
+    """(|lambda h|, |R(lambda h)|) of the linearised network at N_H steps per period, per frequency."""
+    asm = m.assembly()
+    f = np.asarray(freqs, dtype=float)
+    prep = asm.prepare(m.parameters.evaluate(np.full(f.size, 1e-9)), f.size)
+    with np.errstate(all="ignore"):
+        return linear_stability(asm, prep, 1.0 / (f * N_H))
+
+
+@st.composite
+def rk4gl_cases(draw, coarse: bool = False):
+    """A random network and an excitation frequency for RK4/GL at ``N_H`` steps per period.
+
+    ``coarse=False``: a frequency in [2, 40] Hz at which RK4 resolves the fastest mode of the
+    linearised network (|lambda h| <= LAMBDA_H_COMPARABLE, |R| <= 1), so the example reaches the
+    comparison with the transfer function; a network with no such frequency (its fastest mode needs
+    more than N_H steps even at 40 Hz) gets 40 Hz and must then be warned or refused.
+    ``coarse=True``: a frequency in [0.5, 40] Hz at which the step does not resolve that mode
+    (|lambda h| > 1.6), or None when the network has none (it is then not a coarse case).
+
+    Returns ``(yaml_text, largest fractional order, frequency or None)``.
+    """
+    text, a_max = draw(networks())
+    lam_h, ampl = _step_stability(_model(text), F_CANDIDATES)
+    if coarse:
+        bad = F_CANDIDATES[lam_h > 1.6]
+        return text, a_max, (float(draw(st.sampled_from(list(bad)))) if bad.size else None)
+    good = (lam_h <= LAMBDA_H_COMPARABLE) & (ampl <= 1 + 1e-9) & (F_CANDIDATES >= 2.0)
+    lo = float(F_CANDIDATES[good].min()) if np.any(good) else 40.0
+    return text, a_max, draw(st.floats(max(lo, 2.0), 40.0))
+
+
+def _rk4gl_case(text: str, a_max: float, f: float) -> str:
+    """Run one RK4/GL case and check it; returns what happened ("compared", "warned", "refused").
 
     A point whose step is far beyond the RK4 stability limit of the
     linearised network (amplification ``|R(lambda h)| > 10`` per step) must
-    instead be reported as not converged with that reason, one just beyond it
-    must carry a warning, and so must one whose fastest mode the step does
-    not resolve (``|lambda h| > 1.5``: RK4's error there is 1e-3 or more).
-    GL is first order: on ``exp(i w t)`` it gives ``h^-a (1 - e^{-i w h})^a
-    = (i w)^a (1 - i a w h / 2 + O(h^2))``, a relative error of about
-    ``a pi / N_h`` in each fractional impedance (0.028 for a = 0.9, N_h = 32),
-    so ``|K / K_tf - 1| <= pi a_max / N_h``. Replacing ``(i w)^a`` by the GL
-    symbol (``_k_gl``) removes that term; what remains is of second order (the
-    half-step history averages of stages 2 and 3, about ``a theta^2 / 4`` with
-    ``theta = 2 pi / N_h``; RK4's own ``O(h^4)``; the steady-state tolerance),
-    bounded by ``2e-3 + a theta^2 / 4``.
+    be reported as not converged with that reason, one just beyond it must
+    carry a warning, and so must one whose fastest mode the step does not
+    resolve (``|lambda h| > 1.5``: RK4's error there is 1e-3 or more). Every
+    other point is compared with the transfer function, with the bounds of
+    :func:`test_random_network_rk4gl_matches_transfer_function`.
     """
-    text, a_max = net
     m = _model(text)
-    r = run(m, [1e-9], [f], "rk4gl", RK4GLSettings(points_per_period=N_H, tolerance=1e-6, max_periods=800))
+    r = run(m, [1e-9], [f], "rk4gl", RK_SETTINGS)
     amplification = r.diagnostics["rk4_amplification"][0]
     if amplification > 10:
         # explicit RK4 cannot take this step (a stiff chamber or wall): the point must be refused, not guessed
         assert not r.converged[0] and "stability limit" in r.diagnostics["reason"][0]
         event("rk4gl: refused, step beyond the stability limit")
-        return
+        return "refused"
     if amplification > 1 + 1e-6 or r.diagnostics["rk4_lambda_h"][0] > 1.5:
         # near or beyond the limit: the point may converge, but it must carry the coarse-step warning
         assert not r.converged[0] or any("coarse time step" in w for w in r.diagnostics["warnings"][0])
         event("rk4gl: coarse step, warned")
-        return
+        return "warned"
     event("rk4gl: compared with the transfer function")
     assert r.converged[0], r.diagnostics["reason"]
+    assert not any("coarse time step" in w for w in r.diagnostics["warnings"][0])
     tf = run(m, [1e-9], [f], "tf").K[0]
-    assert abs(r.K[0] / tf - 1) <= max(np.pi * a_max / N_H, 2e-3)
+    assert abs(r.K[0] / tf - 1) <= max(np.pi * a_max / N_H, RK4_FLOOR)
     theta = 2 * np.pi / N_H
-    assert abs(r.K[0] / _k_gl(m, [f], 1e-9, N_H)[0] - 1) <= 2e-3 + a_max * theta ** 2 / 4
+    assert abs(r.K[0] / _k_gl(m, [f], 1e-9, N_H)[0] - 1) <= RK4_FLOOR + a_max * theta ** 2 / 4
+    return "compared"
+
+
+#: What is left of RK4/GL's error at a resolved step without fractional elements: RK4's own error at
+#: |lambda h| <= 1.5 (RK4_ACCURACY_LIMIT: 1e-3 there) plus the steady-state tolerance (1e-6).
+RK4_FLOOR = 1e-3
+
+
+def _report(name: str, outcomes: Counter, record_property) -> str:
+    total = sum(outcomes.values())
+    line = f"{name}: {total} examples, " + ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items()))
+    record_property("outcomes", dict(outcomes))
+    print(line)   # shown with -rP
+    return line
+
+
+def test_random_network_rk4gl_matches_transfer_function(record_property):
+    """RK4/GL at N_h = 32 against the transfer function, with a tolerance from the GL error.
+
+    The cases (:func:`rk4gl_cases`) are drawn at frequencies where RK4
+    resolves the network's fastest mode, so at least MIN_COMPARED_SHARE of
+    them reach the comparison (the count is asserted and printed; the cases
+    that do not are checked as in :func:`_rk4gl_case`).
+
+    GL is first order: on ``exp(i w t)`` it gives ``h^-a (1 - e^{-i w h})^a
+    = (i w)^a (1 - i a w h / 2 + O(h^2))``, a relative error of about
+    ``a w h / 2 = a pi / N_h`` in each fractional impedance (0.088 for
+    a = 0.9, N_h = 32), so ``|K / K_tf - 1| <= max(pi a_max / N_h, 1e-3)``
+    (1e-3: RK4_FLOOR, the error left without fractional elements; the
+    tighter ``a_max / N_h`` does not hold: measured up to 2.3 a_max / N_h).
+    Replacing ``(i w)^a`` by the GL symbol (``_k_gl``) removes the first-order
+    term; what remains is of second order (the half-step history averages of
+    stages 2 and 3, about ``a theta^2 / 4`` with ``theta = 2 pi / N_h``; RK4's
+    own ``O(h^4)``; the steady-state tolerance), bounded by
+    ``1e-3 + a theta^2 / 4``.
+    """
+    outcomes: Counter = Counter()
+
+    @settings(max_examples=60, **FAST)
+    @given(case=rk4gl_cases())
+    def body(case):
+        outcomes[_rk4gl_case(*case)] += 1
+
+    body()
+    line = _report("rk4gl vs tf", outcomes, record_property)
+    assert outcomes["compared"] >= MIN_COMPARED_SHARE * sum(outcomes.values()), line
+
+
+def test_random_network_rk4gl_coarse_step_is_refused_or_warned(record_property):
+    """At a step that does not resolve the fastest mode (|lambda h| > 1.6) every point is refused
+    (amplification > 10) or carries the coarse-step warning; none is silently compared."""
+    outcomes: Counter = Counter()
+
+    @settings(max_examples=20, **FAST)
+    @given(case=rk4gl_cases(coarse=True))
+    def body(case):
+        text, a_max, f = case
+        if f is None:
+            outcomes["no coarse frequency"] += 1
+            return
+        outcomes[_rk4gl_case(text, a_max, f)] += 1
+
+    body()
+    line = _report("rk4gl coarse steps", outcomes, record_property)
+    assert outcomes["compared"] == 0, line
+    assert outcomes["refused"] >= 3 and outcomes["warned"] >= 3, line
 
 
 # ---------------------------------------------------------------------------
