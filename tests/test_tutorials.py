@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import importlib.metadata as md
 import os
+import re
 import shutil
 import subprocess
 import textwrap
@@ -66,16 +67,35 @@ def _plugin_installed() -> bool:
     return True
 
 
+#: Set by .ci/run for its run after installing the plugin: a missing plugin then fails instead of skipping.
+REQUIRE_DAHL = os.environ.get("BUSHFRAME_REQUIRE_DAHL", "") not in ("", "0")
+
+
 @needs_bash
 @needs_cli
-@pytest.mark.skipif(not _plugin_installed(),
-                    reason="bushframe-dahl is not installed: pip install ./examples/plugins/bushframe-dahl "
-                           "(CI does); the slow test installs it into a scratch venv")
 def test_tutorial_2_plugin_installed(tmp_path):
+    """Tutorial 2 with the plugin installed already (.ci/run installs it, then runs this test with
+    BUSHFRAME_REQUIRE_DAHL=1 so that it cannot skip there)."""
+    if not _plugin_installed():
+        msg = ("bushframe-dahl is not installed: pip install ./examples/plugins/bushframe-dahl "
+               "(.ci/run does, then runs this test again); the slow test installs it into a scratch venv")
+        if REQUIRE_DAHL:
+            pytest.fail(msg + " [BUSHFRAME_REQUIRE_DAHL is set]")
+        pytest.skip(msg)
     res = _run("02_plugin.sh", tmp_path, env={"SKIP_INSTALL": "1"})
     assert "dahl_friction" in res.stdout
-    assert "passed" in res.stdout
-    assert len(_load(tmp_path / "IV-1-dahl" / "stiffness.csv")) == 6
+    assert re.search(r"\b\d+ passed\b", res.stdout) and " failed" not in res.stdout, res.stdout
+    base, dahl = _load(tmp_path / "IV-1" / "stiffness.csv"), _load(tmp_path / "IV-1-dahl" / "stiffness.csv")
+    assert len(base) == len(dahl) == 6
+    # what the tutorial page says: at 2 mm both frictions slide at the Coulomb level and the models agree;
+    # at 0.1 mm the Dahl contact partly sticks: stiffer above the track resonance (20 Hz), a sharper
+    # loss-angle peak at it (12 Hz)
+    b2, d2 = base.at_amplitude(2e-3), dahl.at_amplitude(2e-3)
+    np.testing.assert_allclose(np.abs(d2.K), np.abs(b2.K), rtol=1e-2)
+    b, d = base.at_amplitude(0.1e-3), dahl.at_amplitude(0.1e-3)
+    i12, i20 = (int(np.flatnonzero(b.frequency_hz == f)[0]) for f in (12.0, 20.0))
+    assert abs(d.K[i20]) > 1.05 * abs(b.K[i20])
+    assert d.loss_angle_deg[i12] > b.loss_angle_deg[i12] + 5.0
 
 
 @pytest.mark.slow
@@ -107,17 +127,12 @@ def test_tutorial_2_plugin_from_a_clean_install(tmp_path):
     assert where.stdout.startswith("bushframe-dahl ") and str(env_dir) in where.stdout
 
 
-def _fit_available() -> bool:
-    if shutil.which("bushframe") is None:
-        return False
-    res = subprocess.run(["bushframe", "fit", "--help"], capture_output=True, text=True)
-    return res.returncode == 0
-
-
 @needs_bash
-@pytest.mark.skipif(not _fit_available(), reason="`bushframe fit --help` does not work: the fit command "
-                                                 "(bushframe/cli_fit.py) is not installed")
+@needs_cli
 def test_tutorial_3_fit(tmp_path):
+    """The fit tutorial; a broken `bushframe fit` fails here (it is not a reason to skip)."""
+    helped = subprocess.run(["bushframe", "fit", "--help"], capture_output=True, text=True)
+    assert helped.returncode == 0, f"`bushframe fit --help` failed:\n{helped.stdout}\n{helped.stderr}"
     res = _run("03_fit.sh", tmp_path, env={"NONLINEAR": "1"})   # the nonlinear step too (about 10 s)
     assert "RMS error (eq. 13)" in res.stdout
     import json
@@ -147,15 +162,47 @@ def test_tutorial_model_file_is_valid():
     assert "q[track2_inertance]" in m.assembly().layout.state_names
 
 
-def test_decoupler_orifice_between_the_chambers(tmp_path):
+def _iv1_with_decoupler(tmp_path, R: float):
     from bushframe.model import load_model
 
     text = (ROOT / "model_defs" / "IV-1.yaml").read_text(encoding="utf-8")
     text = text.replace("excitation:", "  - {name: decoupler, type: resistor, between: [chamber1, chamber2], "
-                                       "R: 3.0e9}\nexcitation:")
-    path = tmp_path / "decoupler.yaml"
+                                       f"R: {R!r}}}\nexcitation:")
+    path = tmp_path / f"decoupler-{R:g}.yaml"
     path.write_text(text)
-    m = load_model(path)
+    return load_model(path)
+
+
+def test_decoupler_orifice_between_the_chambers(tmp_path):
+    """A decoupler orifice R between the chambers of IV-1 (in parallel with the track).
+
+    At rest no fluid flows and both chambers stay at p0. Its two limits are
+    known in closed form: a shorting orifice (R -> 0) equalises the chamber
+    pressures, so the pumping area transmits no force and K is the rubber
+    path alone, ``k_r + eta_r s^alpha_r``; a closed one (R -> inf) leaves
+    IV-1 unchanged. In between (R = 3e9) HB at a small amplitude agrees with
+    the transfer function (the turbulent track is linear there).
+    """
+    from bushframe.model import load_model
+    from bushframe.sweep import run
+
+    m = _iv1_with_decoupler(tmp_path, 3.0e9)
     asm = m.assembly()
+    names = asm.layout.unknown_names
+    assert "q[decoupler]" in names
     prep = asm.prepare(m.parameters.evaluate(np.array([1e-3])), 1)
-    asm.rest_unknowns(prep)                    # what `bushframe validate` and every time solver do
+    y = dict(zip(names, asm.rest_unknowns(prep)[0]))      # what `bushframe validate` and every time solver do
+    assert y["q[decoupler]"] == 0.0
+    assert y["p[chamber1]"] == pytest.approx(1.213e5, rel=1e-6) and y["p[chamber2]"] == y["p[chamber1]"]
+    f = np.array([1.0, 5.0, 12.0, 30.0, 50.0])
+    s = 2j * np.pi * f
+    K = run(m, [1e-4], f, "tf").K
+    rubber = 1.0e6 + 8.0e4 * s ** 0.25
+    iv1 = run(load_model(ROOT / "model_defs" / "IV-1.yaml"), [1e-4], f, "tf").K
+    np.testing.assert_allclose(run(_iv1_with_decoupler(tmp_path, 1.0e3), [1e-4], f, "tf").K, rubber, rtol=1e-5)
+    np.testing.assert_allclose(run(_iv1_with_decoupler(tmp_path, 1.0e18), [1e-4], f, "tf").K, iv1, rtol=1e-8)
+    # R = 3e9 is neither limit from 5 Hz on (at 1 Hz both limits are close to the rubber path)
+    assert np.all(np.abs(K / iv1 - 1)[1:] > 1e-2) and np.all(np.abs(K / rubber - 1)[1:] > 1e-2)
+    hb = run(m, [1e-7], f[1:4], "hb")
+    assert hb.converged.all(), hb.diagnostics["reason"]
+    np.testing.assert_allclose(hb.K, run(m, [1e-7], f[1:4], "tf").K, rtol=1e-3)
