@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import importlib.metadata as md
+import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -72,8 +74,15 @@ def _installed() -> bool:
     return True
 
 
-@pytest.mark.skipif(not _installed(), reason="bushframe-dahl is not installed (pip install .)")
+#: Set by bushframe's CI once the plugin is installed: a missing install then fails instead of skipping.
+REQUIRE_INSTALLED = os.environ.get("BUSHFRAME_REQUIRE_DAHL", "") not in ("", "0")
+
+
 def test_found_through_the_entry_point():
+    if not _installed():
+        if REQUIRE_INSTALLED:
+            pytest.fail("bushframe-dahl is not installed but BUSHFRAME_REQUIRE_DAHL is set")
+        pytest.skip("bushframe-dahl is not installed (pip install .)")
     registry.refresh()
     assert "dahl_friction" in registry.names()
     assert registry.info("dahl_friction").distribution == "bushframe-dahl"
@@ -88,17 +97,57 @@ def dahl_registered():
     registry.refresh()
 
 
-def test_example_model_runs(dahl_registered):
+def _variant(tmp_path, name: str, replacement: str):
+    """The example model with each wall's Dahl friction replaced (``\\1`` is the wall node)."""
+    from bushframe.model import load_model
+
+    text, n = re.subn(r"type: dahl_friction, between: \[(wall\d), ground\], sigma0: sigma_c0, F_c: F_c",
+                      replacement, MODEL.read_text(encoding="utf-8"))
+    assert n == 2
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(text, encoding="utf-8")
+    return load_model(path)
+
+
+def test_example_model_runs(dahl_registered, tmp_path):
+    """The example model in its two limits, against the same network with the friction replaced.
+
+    Small amplitude (the walls move far less than F_c / sigma0 = 40 um): Dahl
+    friction is a spring sigma0 in parallel with each wall, so the transfer
+    function equals that of the network with a ``spring`` k = sigma_c0 in its
+    place, and so does harmonic balance at 0.1 um, to 1e-3 off the track
+    resonance, and closer the smaller the amplitude (the ``|v| z / F_c`` term
+    is of first order in it). The rubber path alone, or the tanh friction of
+    IV-1 in place of Dahl, differ by more than 0.5 % at 5 Hz and 50 % at 30 Hz.
+    Large amplitude (2 mm): the contact slides at the Coulomb level F_c, as
+    the tanh friction of IV-1 with ``mu = F_c`` does.
+    """
     from bushframe.model import load_model
     from bushframe.solvers.rk4gl import RK4GLSettings
     from bushframe.sweep import run
 
     model = load_model(MODEL)
     assert "wall1_friction.z" in model.assembly().layout.state_names   # the internal state of the element
-    tf = run(model, [0.1e-3], [5.0, 30.0], "tf")
+    spring = _variant(tmp_path, "spring", r"type: spring, between: [\1, ground], k: sigma_c0")
+    tanh = _variant(tmp_path, "tanh", r"type: tanh_friction, between: [\1, ground], mu: F_c, sigma: 1000.0")
+    f = [5.0, 30.0]
+    tf = run(model, [0.1e-3], f, "tf")
     assert np.all(tf.converged)
-    # small-amplitude limit: Dahl = spring sigma0 in parallel with each wall
-    assert np.all((np.abs(tf.K) > 5e5) & (np.abs(tf.K) < 5e6))
-    td = run(model, [2.0e-3], [5.0], "rk4gl", RK4GLSettings(points_per_period=64))
+    K_spring = run(spring, [0.1e-3], f, "tf").K
+    np.testing.assert_allclose(tf.K, K_spring, rtol=1e-12)
+    err = {}
+    for amp in (1e-7, 1e-6):
+        hb = run(model, [amp], f, "hb")
+        assert hb.converged.all(), hb.diagnostics["reason"]
+        err[amp] = np.abs(hb.K / K_spring - 1)
+    assert np.all(err[1e-7] < 1e-3), err
+    assert np.all(err[1e-7] < err[1e-6] / 3), err
+    # what the check tells apart: the rubber path alone, or tanh friction (a damper mu sigma at rest)
+    rubber = np.abs(1.0e6 / K_spring - 1)
+    other = np.abs(run(tanh, [0.1e-3], f, "tf").K / K_spring - 1)
+    assert np.all(rubber > 5e-3) and np.all(other > 5e-3), (rubber, other)
+    # sliding: Dahl saturates at F_c and matches the tanh friction with mu = F_c
+    settings = RK4GLSettings(points_per_period=64)
+    td = run(model, [2.0e-3], [5.0], "rk4gl", settings)
     assert td.converged.all()
-    assert 5e5 < abs(td.K[0]) < 5e6
+    np.testing.assert_allclose(td.K, run(tanh, [2.0e-3], [5.0], "rk4gl", settings).K, rtol=1e-2)
