@@ -203,11 +203,18 @@ def test_malformed_unit(unit):
     assert info.value.hint
 
 
-@pytest.mark.parametrize("value", ["abc", "N/m", "", "   ", "1,5 mm"])
-def test_malformed_quantity(value):
+@pytest.mark.parametrize("value, message", [
+    ("abc", "malformed quantity 'abc': expected a number followed by a unit"),
+    ("N/m", "malformed quantity 'N/m': expected a number followed by a unit"),
+    ("", "malformed quantity '': expected a number followed by a unit"),
+    ("   ", "malformed quantity '   ': expected a number followed by a unit"),
+    # the number is 1, the rest is read as a unit: the message names the character and the whole value
+    ("1,5 mm", "malformed unit ',5 mm': unexpected character ',' (in '1,5 mm')"),
+])
+def test_malformed_quantity(value, message):
     with pytest.raises(InputError) as info:
         parse_quantity(value, file="f.yaml", line=9, column=3)
-    assert repr(value) in info.value.message or "unit" in info.value.message
+    assert info.value.message == message
     assert (info.value.file, info.value.line, info.value.column) == ("f.yaml", 9, 3)
 
 
@@ -238,12 +245,34 @@ def test_unit_must_be_string():
         parse_unit(3)
 
 
-@pytest.mark.parametrize("unit", ["mm", "N/mm", "kN/mm", "kPa", "bar", "deg", "%", "mm^2",
-                                  "Pa*s^1.75/m^5.25", "m^3/Pa^3", "L/min", "N*s^a/m", "µm"])
+#: SI factor of each unit, written out by hand from the unit definitions (not from bushframe.units).
+INDEPENDENT_FACTORS = {
+    "mm": 1e-3,
+    "N/mm": 1e3,
+    "kN/mm": 1e6,
+    "kPa": 1e3,
+    "bar": 1e5,
+    "deg": math.pi / 180,
+    "%": 1e-2,
+    "mm^2": 1e-6,
+    "Pa*s^1.75/m^5.25": 1.0,
+    "m^3/Pa^3": 1.0,
+    "L/min": 1e-3 / 60,
+    "N*s^a/m": 1.0,
+    "µm": 1e-6,
+    "cm^3": 1e-6,
+    "MPa*ms": 1e3,
+    "kN*s/mm": 1e6,
+}
+
+
+@pytest.mark.parametrize("unit", sorted(INDEPENDENT_FACTORS))
 @pytest.mark.parametrize("value", [0.0, 1.0, -3.25, 1.2e6])
 def test_to_si_from_si_round_trip(unit, value):
+    si = value * INDEPENDENT_FACTORS[unit]
+    assert to_si(value, unit) == pytest.approx(si, rel=1e-14, abs=0)
+    assert from_si(si, unit) == pytest.approx(value, rel=1e-14, abs=0)
     assert from_si(to_si(value, unit), unit) == pytest.approx(value, rel=1e-14, abs=0)
-    assert to_si(value, unit) == pytest.approx(value * parse_unit(unit).factor, rel=1e-15)
 
 
 def test_to_si_values():
