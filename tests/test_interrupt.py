@@ -219,11 +219,43 @@ def _sigint_run(out, extra, delay, how):
     return proc.returncode, stderr
 
 
+#: Rounds of (measure the run, bisect the signal time) before a real-signal test gives up and skips.
+SIGNAL_ROUNDS = 3
+#: Signal times tried per round.
+SIGNAL_TRIES_PER_ROUND = 5
+
+
+def _run_window(tmp_path, extra, round_):
+    """(start-up time, duration of the whole run, start-up included) of `bushframe run` now [s], and the
+    complete run's rows."""
+    t0 = time.monotonic()   # start-up (imports, model file): a signal before the CLI runs is not the subject
+    subprocess.run([sys.executable, "-m", "bushframe.cli", "validate", str(MODEL_DEFS / "IV-1.yaml")],
+                   capture_output=True, timeout=300)
+    t1 = time.monotonic()
+    full = tmp_path / f"full{round_}"
+    done = subprocess.run(_cmd(full, extra), capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    complete = {(r["amplitude_pp_mm"], r["frequency_hz"]): r for r in _csv_rows(full / "stiffness.csv")}
+    return t1 - t0, time.monotonic() - t1, complete
+
+
+def _check_partial(out, stderr, complete):
+    rows = _csv_rows(out / "stiffness.partial.csv")
+    assert 0 < len(rows) < 80
+    assert f"interrupted: {len(rows)} of 80 points had finished" in " ".join(stderr.split())
+    assert all(r["converged"] in ("true", "false") and r["k_real_n_per_m"] != "nan" for r in rows)
+    for r in rows:   # the same numbers as the uninterrupted run
+        assert r == complete[(r["amplitude_pp_mm"], r["frequency_hz"])]
+    rec = json.loads((out / "run.partial.json").read_text())
+    assert rec["complete"] is False and rec["n_points"] == len(rows)
+    assert not (out / "stiffness.csv").exists()
+
+
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 @pytest.mark.parametrize("extra, how", [([], "sigint-group"), (["--jobs", "2"], "sigint-group"),
                                         (["--jobs", "2"], "sigterm-parent")],
                          ids=["one-job", "two-jobs", "two-jobs-sigterm"])
-def test_real_sigint_mid_chunk_keeps_finished_points(tmp_path, extra, how):
+def test_real_sigint_mid_chunk_keeps_finished_points(tmp_path, extra, how, record_property):
     """SIGINT to the process group (or SIGTERM to the main process) of a running `bushframe run`
     whose chunks are still solving.
 
@@ -231,44 +263,35 @@ def test_real_sigint_mid_chunk_keeps_finished_points(tmp_path, extra, how):
     uninterrupted run gives the whole duration, then the signal time is
     bisected between "nothing had finished" (at first: the start-up time,
     imports and model file) and "the run had completed" until it lands while
-    some but not all points have finished (at most five tries).
+    some but not all points have finished (SIGNAL_TRIES_PER_ROUND tries). A
+    round that misses is retried with a fresh measurement (the load may have
+    changed), SIGNAL_ROUNDS rounds in all, before the test skips; the skip
+    message and the ``signal_tries`` property count the tries.
     """
-    t0 = time.monotonic()   # start-up (imports, model file): a signal before the CLI runs is not the subject
-    subprocess.run([sys.executable, "-m", "bushframe.cli", "validate", str(MODEL_DEFS / "IV-1.yaml")],
-                   capture_output=True, timeout=300)
-    t1 = time.monotonic()
-    done = subprocess.run(_cmd(tmp_path / "full", extra), capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr
-    lo, hi = t1 - t0, time.monotonic() - t1
-    delay = lo + 0.75 * (hi - lo)
     tries = []
-    for attempt in range(5):
-        out = tmp_path / f"o{attempt}"
-        rc, stderr = _sigint_run(out, extra, delay, how)
-        tries.append(f"{delay:.2f} s: rc {rc}")
-        if rc == 0:
-            hi = delay
-        else:
-            assert rc == 130, stderr
-            assert "Traceback" not in stderr and "Warning" not in stderr, stderr
-            if "before any point" in stderr:
-                lo = delay
+    for round_ in range(SIGNAL_ROUNDS):
+        lo, hi, complete = _run_window(tmp_path, extra, round_)
+        delay = lo + 0.75 * (hi - lo)
+        for attempt in range(SIGNAL_TRIES_PER_ROUND):
+            out = tmp_path / f"o{round_}-{attempt}"
+            rc, stderr = _sigint_run(out, extra, delay, how)
+            tries.append(f"{delay:.2f} s: rc {rc}")
+            if rc == 0:
+                hi = delay
             else:
-                rows = _csv_rows(out / "stiffness.partial.csv")
-                assert 0 < len(rows) < 80
-                assert f"interrupted: {len(rows)} of 80 points had finished" in " ".join(stderr.split())
-                assert all(r["converged"] in ("true", "false") and r["k_real_n_per_m"] != "nan" for r in rows)
-                complete = {(r["amplitude_pp_mm"], r["frequency_hz"]): r
-                            for r in _csv_rows(tmp_path / "full" / "stiffness.csv")}
-                for r in rows:   # the same numbers as the uninterrupted run
-                    assert r == complete[(r["amplitude_pp_mm"], r["frequency_hz"])]
-                rec = json.loads((out / "run.partial.json").read_text())
-                assert rec["complete"] is False and rec["n_points"] == len(rows)
-                assert not (out / "stiffness.csv").exists()
-                return
-        delay = 0.5 * (lo + hi)
-    pytest.skip(f"the interrupt never landed while points were in flight (last window {lo:.2f}-{hi:.2f} s; "
-                f"{'; '.join(tries)}; SIGINT handler of this process: {signal.getsignal(signal.SIGINT)})")
+                assert rc == 130, stderr
+                assert "Traceback" not in stderr and "Warning" not in stderr, stderr
+                if "before any point" in stderr:
+                    lo = delay
+                else:
+                    _check_partial(out, stderr, complete)
+                    record_property("signal_tries", len(tries))
+                    return
+            delay = 0.5 * (lo + hi)
+    record_property("signal_tries", len(tries))
+    pytest.skip(f"the interrupt never landed while points were in flight in {len(tries)} tries "
+                f"({SIGNAL_ROUNDS} rounds; last window {lo:.2f}-{hi:.2f} s; {'; '.join(tries)}; "
+                f"SIGINT handler of this process: {signal.getsignal(signal.SIGINT)})")
 
 
 # --- property: wherever the interrupt lands, the kept rows are the rows of the complete run ---------------

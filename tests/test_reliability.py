@@ -514,25 +514,44 @@ def test_run_json_records_provenance(tmp_path):
     assert rec["outputs"]["stiffness.csv"] == hashlib.sha256((out / "stiffness.csv").read_bytes()).hexdigest()
 
 
+#: Tries of a real-signal test before it skips; each retry makes the run slower (finer steps), so the window
+#: between the first finished chunk and the end of the run widens.
+SIGNAL_TRIES = (32, 64, 128)
+
+
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
-def test_real_sigint_with_worker_processes(tmp_path):
-    """Ctrl-C (SIGINT to the process group) during a --jobs 2 run: exit 130, no traceback, partial kept."""
-    out = tmp_path / "o"
-    cmd = [sys.executable, "-m", "bushframe.cli", "run", str(MODEL_DEFS / "IV-1.yaml"), "--points-per-period", "32",
-           "--freqs", "1:40:1", "--amplitudes", "0.1,2", "--tolerance", "1e-4", "--chunk-rows", "4", "--jobs", "2",
-           "--out", str(out), "--no-plot"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # as in a terminal
-    deadline = time.time() + 60
-    while time.time() < deadline and not (out / "stiffness.partial.csv").exists() and proc.poll() is None:
-        time.sleep(0.05)
-    os.killpg(proc.pid, signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=60)
-    if proc.returncode == 0:  # finished before the signal arrived: nothing to check
-        pytest.skip("the sweep finished before the interrupt")
-    assert proc.returncode == 130, stderr
-    assert "Traceback" not in stderr and "interrupted" in stderr
-    rows = _csv_rows(out / "stiffness.partial.csv")
-    assert rows and all(len(r) == len(CSV_COLUMNS) and r["converged"] in ("true", "false") for r in rows)
-    assert json.loads((out / "run.partial.json").read_text())["complete"] is False
-    assert not (out / "stiffness.csv").exists()
+def test_real_sigint_with_worker_processes(tmp_path, record_property):
+    """Ctrl-C (SIGINT to the process group) during a --jobs 2 run: exit 130, no traceback, partial kept.
+
+    The signal goes once the first chunk has been written. A run that
+    finished before the signal arrived missed the window and is retried at
+    finer steps (SIGNAL_TRIES) before the test skips; the ``signal_tries``
+    property and the skip message count the tries.
+    """
+    missed = []
+    for points in SIGNAL_TRIES:
+        out = tmp_path / f"o{points}"
+        cmd = [sys.executable, "-m", "bushframe.cli", "run", str(MODEL_DEFS / "IV-1.yaml"), "--points-per-period",
+               str(points), "--freqs", "1:40:1", "--amplitudes", "0.1,2", "--tolerance", "1e-4", "--chunk-rows", "4",
+               "--jobs", "2", "--out", str(out), "--no-plot"]
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                start_new_session=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # as in a terminal
+        deadline = time.time() + 60
+        while time.time() < deadline and not (out / "stiffness.partial.csv").exists() and proc.poll() is None:
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+        if proc.returncode == 0:  # finished before the signal arrived: the window was missed
+            missed.append(f"--points-per-period {points}")
+            continue
+        record_property("signal_tries", len(missed) + 1)
+        assert proc.returncode == 130, stderr
+        assert "Traceback" not in stderr and "interrupted" in stderr
+        rows = _csv_rows(out / "stiffness.partial.csv")
+        assert rows and all(len(r) == len(CSV_COLUMNS) and r["converged"] in ("true", "false") for r in rows)
+        assert json.loads((out / "run.partial.json").read_text())["complete"] is False
+        assert not (out / "stiffness.csv").exists()
+        return
+    record_property("signal_tries", len(missed))
+    pytest.skip(f"the sweep finished before the interrupt in all {len(missed)} tries ({', '.join(missed)})")
