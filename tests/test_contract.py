@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 import bushframe.registry as registry_mod
-from bushframe.element import CONTRACT_VERSION, MechanicalElement, ParamSpec, ResistanceElement
+from bushframe.element import (CONTRACT_VERSION, ElementDiagnosis, InertanceElement, MechanicalElement, ParamSpec,
+                               ResistanceElement, TransformerElement)
 from bushframe.errors import PluginError
 from bushframe.registry import Registry, registry
 from bushframe.testing import CHECKS, ContractError, ElementContractTests, check_element
@@ -195,6 +196,114 @@ class NonlinearResistorLies(ResistanceElement):
         return 1e8 + 0 * p["beta"] + 0 * np.asarray(s, dtype=complex)
 
 
+class DiagnosisOfOneRow(_Spring):
+    """diagnose() returns one value for the whole batch instead of one per row."""
+
+    def diagnose(self, p, signals):
+        sv = np.max(np.abs(signals["u"]))
+        return ElementDiagnosis({"max_u": np.array([sv])}, np.full(len(p["k"]), "", dtype=object))
+
+
+class WarningWithoutKind(_Spring):
+    """diagnose() warnings not of the form 'kind: details'."""
+
+    def diagnose(self, p, signals):
+        big = np.max(np.abs(signals["u"]), axis=1) > 1e-6
+        return ElementDiagnosis({"max_u": np.max(np.abs(signals["u"]), axis=1)},
+                                np.where(big, "the spring is stretched far", "").astype(object))
+
+
+class UnhashableGroupKey(_Spring):
+    """group_key that cannot be a dictionary key."""
+
+    group_key = ["springs"]
+
+
+class VelocityFlagPerRow(_Spring):
+    """uses_velocity() answers per row (an array), not once per batch."""
+
+    def uses_velocity(self, p):
+        return np.asarray(p["k"]) > 0
+
+
+class VelocityClaimedNotListed(_Spring):
+    """uses_velocity() is True although depends_on does not list 'v'."""
+
+    def uses_velocity(self, p):
+        return True
+
+
+class VelocityDenied(MechanicalElement):
+    """A spring-damper that lists 'v' but says it does not use the velocity."""
+
+    type_name = "test_denied_velocity"
+    summary = "broken spring-damper"
+    law = r"F = k u + c v"
+    parameters = (ParamSpec("k", "N/m", "stiffness", min=0.0), ParamSpec("c", "N*s/m", "damping", min=0.0))
+    depends_on = ("u", "v")
+
+    def uses_velocity(self, p):
+        return False
+
+    def force(self, p, u, v, d, z):
+        return p["k"] * u + p["c"] * (0.0 if v is None else v)
+
+    def partials(self, p, u, v, d, z):
+        return p["k"] + 0 * u, p["c"] + 0 * u, 0.0
+
+    def impedance(self, p, s):
+        return p["k"] + p["c"] * np.asarray(s, dtype=complex)
+
+
+class BatchMeanSpring(_Spring):
+    """Uses the batch mean of k: stacking elements of one class (group_key) mixes their parameters."""
+
+    def force(self, p, u, v, d, z):
+        return np.mean(p["k"]) * u
+
+    def partials(self, p, u, v, d, z):
+        return np.mean(p["k"]) + 0 * u, 0.0, 0.0
+
+
+class WrongFlowPartials(InertanceElement):
+    """Inertance whose hand-written flow_partials is off by a factor 2."""
+
+    type_name = "test_inertance"
+    summary = "broken inertance"
+    law = r"p_a - p_b = I \dot q"
+    parameters = (ParamSpec("I", "kg/m^4", "inertance", min=0.0, min_inclusive=False),)
+
+    def flow_derivative(self, p, dp, q):
+        return dp / p["I"]
+
+    def flow_partials(self, p, dp, q):
+        return 2.0 / p["I"], 0.0
+
+    def impedance(self, p, s):
+        return p["I"] * np.asarray(s, dtype=complex)
+
+
+class DriftingArea(TransformerElement):
+    """A transformer whose area changes from call to call (state kept in the plugin)."""
+
+    type_name = "test_drifting_area"
+    summary = "broken transformer"
+    law = r"q = A v,\quad F = A (p_a - p_b)"
+    parameters = (ParamSpec("A", "m^2", "area", min=0.0, min_inclusive=False),)
+    calls = [0]
+
+    def area(self, p):
+        self.calls[0] += 1
+        return p["A"] * (1.0 + 0.01 * (self.calls[0] % 7))
+
+
+class NegativeArea(DriftingArea):
+    """A transformer with a negative area (the flow would run backwards)."""
+
+    def area(self, p):
+        return -p["A"]
+
+
 BROKEN = [
     (ImpedanceLies, {"k": 1e6}, "time_vs_frequency", "impedance"),
     (WrongPartials, {"k": 1e6}, "partials", "dF/du"),
@@ -205,6 +314,17 @@ BROKEN = [
     (StateWithoutImpedance, {"k": 1e6}, "metadata", "impedance"),
     (WrongStateSign, {"sigma0": 1e5, "F_c": 4.0}, "time_vs_frequency", "first-harmonic"),
     (NonlinearResistorLies, {"beta": 1e15}, "time_vs_frequency", "impedance"),
+    (DiagnosisOfOneRow, {"k": 1e6}, "hooks", "one per row"),
+    (WarningWithoutKind, {"k": 1e6}, "hooks", "'kind: details'"),
+    (UnhashableGroupKey, {"k": 1e6}, "hooks", "not hashable"),
+    (VelocityFlagPerRow, {"k": 1e6}, "hooks", "expected a bool"),
+    (VelocityClaimedNotListed, {"k": 1e6}, "hooks", "depends_on does not list 'v'"),
+    (VelocityDenied, {"k": 1e6, "c": 2e3}, "hooks", "force differs when v is given"),
+    (BatchMeanSpring, {"k": 1e6}, "hooks", "stacked call"),
+    (WrongFlowPartials, {"I": 1.2e7}, "partials", "d(qdot)/d(dp)"),
+    (DriftingArea, {"A": 3e-3}, "partials", "dQ/dv"),
+    (DriftingArea, {"A": 3e-3}, "time_vs_frequency", "A^2 i omega R"),
+    (NegativeArea, {"A": 3e-3}, "time_vs_frequency", "must be positive"),
 ]
 
 
@@ -212,7 +332,7 @@ def test_the_correct_base_spring_passes():
     assert check_element(_Spring, {"k": 1e6}).passed
 
 
-@pytest.mark.parametrize("cls,params,check,word", BROKEN, ids=[c.__name__ for c, *_ in BROKEN])
+@pytest.mark.parametrize("cls,params,check,word", BROKEN, ids=[f"{c.__name__}-{k}" for c, _, k, _ in BROKEN])
 def test_suite_catches_broken_element(cls, params, check, word):
     fast = {"max_periods": 8} if cls.states else {}      # a diverging state need not run long
     report = check_element(cls, params, raise_on_failure=False, **fast)

@@ -70,16 +70,35 @@ def test_every_schema_key_is_documented():
             assert f"| `{field}` |" in page
 
 
+def _cubic_spring_formula(p, s):
+    """``A_c^2 / C(p0)`` with ``V_c(p0) = V_c0``: p0 the real root of the cubic volume law (numpy roots)."""
+    out = []
+    for i in range(len(p["A_c"])):
+        roots = np.roots([p["beta_C3"][i], p["beta_C2"][i], p["beta_C1"][i], p["beta_C0"][i] - p["V_c0"][i]])
+        p0 = roots[np.argmin(np.abs(roots.imag))].real
+        C = 3 * p["beta_C3"][i] * p0 ** 2 + 2 * p["beta_C2"][i] * p0 + p["beta_C1"][i]
+        out.append(p["A_c"][i] ** 2 / C)
+    return np.array(out) + 0 * s
+
+
+#: Formulas the catalogue shows but scripts/gen_docs.py cannot evaluate from ``(p, s)`` alone.
+LOCAL_FORMULAS = {"cubic_compliance_spring": _cubic_spring_formula}
+
+
 @pytest.mark.parametrize("name", sorted(BASELINE))
 def test_catalogue_impedance_formula_matches_the_element(name):
-    """The LaTeX shown for each element is the formula its impedance() computes."""
+    """The LaTeX shown for each element is the formula its impedance() computes (for the transformer:
+    the law the assembled network applies)."""
     from bushframe.registry import registry
 
     cls = registry.get(name)
     assert gen.impedance_latex(name, cls), f"document the impedance of {name} in scripts/gen_docs.py"
+    if cls.role == "transformer":
+        _check_transformer_formula(name)
+        return
     _, formula = gen.IMPEDANCE.get(name, (None, None))
-    if formula is None:
-        pytest.skip(f"{name}: formula shown but not machine-checked (checked by test_contract)")
+    formula = formula or LOCAL_FORMULAS.get(name)
+    assert formula is not None, f"{name}: give the catalogue formula a machine check (here or in gen_docs.py)"
     el = cls(name)
     s = 2j * np.pi * np.array([1.0, 12.0, 50.0])
     for _, params in BASELINE[name]:
@@ -87,6 +106,30 @@ def test_catalogue_impedance_formula_matches_the_element(name):
         p = {k: np.full(3, float(v)) for k, v in full.items()}
         np.testing.assert_allclose(np.broadcast_to(el.impedance(p, s), (3,)), formula(p, s),
                                    rtol=1e-12, atol=1e-300)
+
+
+def _check_transformer_formula(name):
+    """``Q = A s (U_a - U_b)``, ``F = A (P_a - P_b)``: a model file with the sleeve driving the element into a
+    chamber that a resistance R and a compliance C close has ``K = A^2 R s / (1 + R C s)``, with either
+    orientation of the hydraulic port."""
+    from bushframe.model import Model
+    from bushframe.schema import network_from_data
+    from bushframe.sweep import run
+    from bushframe.yamlio import load_yaml
+
+    (_, params), = BASELINE[name]
+    A, R, C = params["A"], 2.0e9, 1.0e-11
+    f = np.array([1.0, 8.0, 50.0])
+    s = 2j * np.pi * f
+    for hyd in ("[c, ground]", "[ground, c]"):
+        text = (f"bushframe: 1\nname: transformer\nnetwork:\n"
+                f"  - {{name: t, type: {name}, mechanical: [sleeve, ground], hydraulic: {hyd}, A: {A!r}}}\n"
+                f"  - {{name: r, type: resistor, between: [c, ground], R: {R!r}}}\n"
+                f"  - {{name: k, type: compliance, between: [c, ground], C: {C!r}}}\n"
+                "excitation: {node: sleeve}\n")
+        data, loc = load_yaml("transformer.yaml", text=text)
+        K = run(Model(network_from_data(data, loc), "transformer.yaml"), [1e-4], f, "tf").K
+        np.testing.assert_allclose(K, A ** 2 * R * s / (1 + R * C * s), rtol=1e-12)
 
 
 def test_cubic_spring_impedance_formula():
@@ -98,6 +141,7 @@ def test_cubic_spring_impedance_formula():
     Z = cls("w").impedance(p, np.array([2j * np.pi]))
     # C(p0) = 3.0e-11 m^5/N at the rest pressure of the baseline, A_c^2/C = 3.0e5 N/m (theory page)
     assert Z.real[0] == pytest.approx(3.0e5, rel=1e-3)
+    assert _cubic_spring_formula(p, 0.0)[0] == pytest.approx(3.0e5, rel=1e-3)
 
 
 def test_exit_codes_on_the_cli_page():

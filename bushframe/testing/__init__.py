@@ -51,6 +51,18 @@ The checks (names usable in ``checks=``):
     element whose small-signal impedance is exactly zero (a turbulent
     resistance) must have a first-harmonic ratio that vanishes with the
     amplitude. Also checked: ``impedance(conj s) = conj impedance(s)``.
+``hooks``
+    The optional hooks of :mod:`bushframe.element`: ``group_key`` is
+    hashable and the stacked call of elements of one class gives each its
+    own result; ``uses_velocity`` is one bool per batch, consistent with
+    ``depends_on`` and with ``v=None``; ``diagnose`` returns ``None`` or an
+    :class:`~bushframe.element.ElementDiagnosis` of ``(B,)`` float values
+    and ``(B,)`` warnings ``''`` or ``"kind: details"``, row by row.
+
+A transformer's law ``Q = A v``, ``F = A (p_a - p_b)`` is applied by the
+assembler from ``area(p)``; its ``partials``, ``linearity`` and
+``time_vs_frequency`` checks read the law out of the assembled equations
+of a bench network (:mod:`bushframe.testing.transformer`).
 
 Drives per role (``eps`` defaults in :data:`DEFAULT_AMPLITUDE`):
 
@@ -63,7 +75,8 @@ inertance      ``q = eps sin wt``, ``dp`` solved from
                ``flow_derivative(dp, q) = dq/dt``       ``DP1 / Q1``
 compliance     ``dp = rest + eps sin wt``,
                ``q = compliance(dp) d(dp)/dt``          ``DP1 / Q1``
-transformer    (no impedance; the area is checked)      -
+transformer    ``x = eps sin wt`` at ``m_a``, ``h``
+               loaded by R and C (a bench network)      ``F1 / X1``
 =============  =======================================  ==============
 """
 from .context import CHECKS, DEFAULT_AMPLITUDE, DEFAULT_FREQUENCIES_HZ

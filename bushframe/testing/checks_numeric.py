@@ -3,9 +3,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..element import MechanicalElement, ResistanceElement
+from ..element import InertanceElement, MechanicalElement, ResistanceElement
 from .context import _Ctx, _call, _close, _inputs, _overrides, _shape_problem
 from .report import CheckResult
+from .transformer import check_transformer_linearity, check_transformer_partials
 
 
 # ---------------------------------------------------------------------------
@@ -149,17 +150,7 @@ def _check_dependencies(ctx: _Ctx, p, x, problems, notes):
         if not _close(F, F2, 1e-12, 1e-300):
             problems.append(f"force changes with {name!r}, which depends_on {dep!r} does not list; "
                             f"the solver would treat the force as independent of it")
-    uses_v = _call(problems, "uses_velocity(p)", el.uses_velocity, p)
-    if uses_v is False:
-        F0 = _call(problems, "force(p, u, None, d, z)", el.force, p, u, None, d, z)
-        if F0 is not None:
-            if not _close(F, F0, 1e-12, 1e-300):
-                problems.append("uses_velocity() is False but the force differs when v is given")
-        else:
-            problems.append("uses_velocity() is False but force() fails with v=None "
-                            "(the solver passes None then)")
-    elif uses_v and "v" not in dep:
-        problems.append("uses_velocity() is True but depends_on does not list 'v'")
+    # uses_velocity() against depends_on and v=None: the 'hooks' check
 
 
 # ---------------------------------------------------------------------------
@@ -222,8 +213,8 @@ def _check_partials(ctx: _Ctx) -> CheckResult:
             _compare_partial("d(dp)/dq", an, _fd(lambda x: el.pressure_drop(p, x), q, 1e-6 * ctx.amplitude),
                              problems, B)
     elif role == "inertance":
-        if not hasattr(el, "flow_partials"):
-            notes.append("no flow_partials(): nothing to compare")
+        if not _overrides(cls, InertanceElement, "flow_partials"):
+            notes.append("flow_partials() not overridden: bushframe uses central differences")
             return CheckResult("partials", True, [], notes)
         dp, q, _ = _inputs(ctx, p, B)
         an = _call(problems, "flow_partials()", el.flow_partials, p, dp, q)
@@ -232,6 +223,8 @@ def _check_partials(ctx: _Ctx) -> CheckResult:
                              problems, B)
             _compare_partial("d(qdot)/dq", an[1],
                              _fd(lambda x: el.flow_derivative(p, dp, x), q, 1e-6 * ctx.amplitude), problems, B)
+    elif role == "transformer":
+        return check_transformer_partials(ctx)
     else:
         notes.append(f"role {role}: no hand-written derivatives in the contract")
     return CheckResult("partials", not problems, problems, notes)
@@ -244,6 +237,8 @@ def _check_partials(ctx: _Ctx) -> CheckResult:
 def _check_linearity(ctx: _Ctx) -> CheckResult:
     problems: list[str] = []
     el, role = ctx.el, ctx.role
+    if role == "transformer":   # linear whatever it declares: the assembler applies Q = A v, F = A dp
+        return check_transformer_linearity(ctx)
     if not ctx.cls.linear:
         return CheckResult("linearity", True, [], ["declared nonlinear: nothing to check"])
     B = 5

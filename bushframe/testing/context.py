@@ -8,7 +8,7 @@ import numpy as np
 __all__ = ["CHECKS", "DEFAULT_AMPLITUDE", "DEFAULT_FREQUENCIES_HZ"]
 
 #: Names of the checks, in the order they run.
-CHECKS = ("metadata", "vectorisation", "partials", "linearity", "time_vs_frequency")
+CHECKS = ("metadata", "vectorisation", "partials", "linearity", "time_vs_frequency", "hooks")
 
 #: Frequencies [Hz] of the time-vs-frequency check (the paper's band is 1-50 Hz).
 DEFAULT_FREQUENCIES_HZ = (1.0, 12.0, 50.0)

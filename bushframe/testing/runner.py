@@ -6,6 +6,7 @@ from typing import ClassVar, Iterable, Mapping
 from ..element import Element, ParamSpec
 from .checks_metadata import _check_metadata
 from .checks_numeric import _check_linearity, _check_partials, _check_vectorisation
+from .hooks import _check_hooks
 from .context import CHECKS, DEFAULT_FREQUENCIES_HZ, _Ctx
 from .report import CheckResult, ContractError, ContractReport
 from .time_frequency import _check_time_vs_frequency
@@ -15,7 +16,7 @@ __all__ = ["check_element", "ElementContractTests"]
 
 _RUNNERS = {"metadata": _check_metadata, "vectorisation": _check_vectorisation,
             "partials": _check_partials, "linearity": _check_linearity,
-            "time_vs_frequency": _check_time_vs_frequency}
+            "time_vs_frequency": _check_time_vs_frequency, "hooks": _check_hooks}
 
 
 def check_element(cls: type[Element], params: Mapping[str, float], *,
@@ -163,3 +164,7 @@ class ElementContractTests:
     def test_time_vs_frequency(self) -> None:
         """The time law's small-signal first harmonic equals the impedance."""
         self._contract("time_vs_frequency")
+
+    def test_hooks(self) -> None:
+        """The optional hooks: ``group_key``, ``uses_velocity``, ``diagnose``."""
+        self._contract("hooks")

@@ -7,6 +7,7 @@ import numpy as np
 
 from .context import _Ctx, _call, _close
 from .report import CheckResult
+from .transformer import check_transformer_time_vs_frequency
 
 __all__ = ["first_harmonic"]
 
@@ -69,11 +70,9 @@ def _solve_inertance(el, p, q, qdot):
     scale = np.max(np.abs(qdot)) + 1e-300
     for _ in range(50):
         r = np.asarray(el.flow_derivative(p, dp, q), dtype=float) - qdot
-        if hasattr(el, "flow_partials"):
-            g = np.broadcast_to(np.asarray(el.flow_partials(p, dp, q)[0], dtype=float), dp.shape)
-        else:
-            h = 1e-6 * np.maximum(np.abs(dp), 1.0)
-            g = (np.asarray(el.flow_derivative(p, dp + h, q)) - np.asarray(el.flow_derivative(p, dp - h, q))) / (2 * h)
+        # central differences, not flow_partials: the law alone defines the time face
+        h = 1e-6 * np.maximum(np.abs(dp), 1.0)
+        g = (np.asarray(el.flow_derivative(p, dp + h, q)) - np.asarray(el.flow_derivative(p, dp - h, q))) / (2 * h)
         step = r / g
         dp = dp - step
         if np.max(np.abs(r)) < 1e-13 * scale:
@@ -134,12 +133,7 @@ def _check_time_vs_frequency(ctx: _Ctx) -> CheckResult:
     notes: list[str] = []
     el, role = ctx.el, ctx.role
     if role == "transformer":
-        p = ctx.p(1)
-        A = _call(problems, "area(p)", el.area, p)
-        if A is not None and not np.all(np.asarray(A) > 0):
-            problems.append(f"area(p) = {A!r} must be positive")
-        notes.append("transformer: no impedance; the time and frequency faces are the same area")
-        return CheckResult("time_vs_frequency", not problems, problems, notes)
+        return check_transformer_time_vs_frequency(ctx)
     omega = 2 * np.pi * ctx.freqs
     B = omega.size
     p = ctx.p(B)
