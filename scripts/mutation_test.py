@@ -1,0 +1,253 @@
+#!/usr/bin/env python
+"""Mutation testing of bushframe's numerical core with cosmic-ray (``pip install -e ".[mutation]"``).
+
+Each module is mutated one change at a time (an operator swapped, a constant
+changed, a comparison flipped, ...) and the fast tests relevant to it are run
+against every mutant; a mutant those tests fail on is *killed*, one they
+pass on *survived*. The score is killed / (killed + survived).
+
+Usage (from the repository root)::
+
+    python scripts/mutation_test.py                       # the default modules below
+    python scripts/mutation_test.py plugins/ bushframe/assembler/equations.py
+    python scripts/mutation_test.py bushframe/gl/ --jobs 2  # a package: every module in it
+    python scripts/mutation_test.py plugins/spring.py --tests "tests/test_contract.py -k spring"
+
+Arguments are module files or package folders (so the script keeps working
+when a module becomes a package). The tests run against a module are the
+first entry of :data:`SELECTIONS` whose path prefix matches it, unless
+``--tests`` gives them. Nothing in the working tree is modified: every
+module is mutated in a scratch copy of the repository (``PYTHONPATH`` points
+there, so the installed bushframe and ``bushframe_plugins`` resolve to the
+copy). The result is a summary table on stdout and, in ``--out`` (default
+``out/mutation``), ``summary.json`` and one ``<module>.survivors.md`` with
+the diff of every surviving mutant.
+
+It takes minutes to hours (seconds per mutant, the module's size times the
+operators): run it when the modules it covers change, not in every CI run.
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Modules mutated when none are given.
+DEFAULT_MODULES = ("plugins/", "bushframe/assembler/equations.py", "bushframe/gl.py",
+                   "bushframe/solvers/hb/residual.py")
+
+#: pytest options of every mutant's run: stop at the first failure, no cache, no plugins the tests do not need
+#: (the hypothesis and benchmark plugins cost seconds of start-up per mutant).
+_FAST = "-x -q -p no:cacheprovider -o addopts= -p no:benchmark -p no:hypothesispytest -m 'not slow'"
+
+#: Operators left out: replacing an arithmetic operator by a bitwise, shift, matrix, floor-division or modulo
+#: operator (or negation by ``~``/``not``) raises a TypeError on float arrays, so such a mutant is killed by
+#: any test that runs the line and tells nothing about the tests' strength.
+EXCLUDED_OPERATORS = (r"core/ReplaceBinaryOperator_\w+_(BitOr|BitAnd|BitXor|LShift|RShift|MatMult|FloorDiv|Mod)$",
+                      r"core/ReplaceUnaryOperator_\w+_(Invert|Not)$")
+
+#: (path prefix, pytest arguments): the fast tests that exercise each module, first match wins.
+#: ``{types}`` becomes the element type names a plugin module registers (a -k expression).
+SELECTIONS = (
+    ("plugins/", "tests/test_contract.py tests/test_elements.py tests/test_plugin_laws.py "
+                 "tests/test_docs.py -k '(test_contract and ({types})) or test_elements or test_plugin_laws "
+                 "or impedance_formula or cubic_spring'"),
+    ("bushframe/assembler/", "tests/test_assembler.py tests/test_equations.py tests/test_contract.py "
+                             "-k 'test_assembler or test_equations or pumping_area'"),
+    ("bushframe/gl", "tests/test_gl.py tests/test_gl_memory.py"),
+    ("bushframe/solvers/hb/", "tests/test_hb.py"),
+)
+
+
+def _expand(paths: list[str]) -> list[Path]:
+    """Module files of the arguments (a folder: its .py files except empty ones), relative to the root."""
+    out = []
+    for arg in paths:
+        p = (ROOT / arg).resolve()
+        if not p.exists():
+            print(f"skipping {arg}: no such file or folder (renamed or split into a package?)", file=sys.stderr)
+            continue
+        files = sorted(p.rglob("*.py")) if p.is_dir() else [p]
+        out += [f.relative_to(ROOT) for f in files if _has_code(f)]
+    return out
+
+
+def _has_code(path: Path) -> bool:
+    """Whether a module has more than a docstring (nothing to mutate otherwise)."""
+    body = ast.parse(path.read_text(encoding="utf-8")).body
+    return any(not (isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant)) for n in body)
+
+
+def _type_names(module: Path) -> list[str]:
+    """Element type names registered by a plugin module (from pyproject.toml's entry points)."""
+    meta = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+    eps = meta["project"]["entry-points"]["bushframe.elements"]
+    mod = "bushframe_plugins." + module.stem
+    return [name for name, target in eps.items() if target.split(":")[0] == mod]
+
+
+def selection(module: Path, tests: str | None, root: Path = ROOT) -> str:
+    """pytest arguments for ``module`` (test files that ``root`` does not have are left out)."""
+    if tests:
+        return tests
+    text = module.as_posix()
+    for prefix, args in SELECTIONS:
+        if text.startswith(prefix):
+            names = _type_names(module) or ["nothing_registered"]
+            args = args.replace("{types}", " or ".join(names))
+            # test files of the selection that do not exist (yet) are left out
+            return " ".join(a for a in args.split(" ") if not (a.endswith(".py") and not (root / a).is_file()))
+    raise SystemExit(f"no test selection for {text}: pass --tests")
+
+
+def _scratch_copy(rev: str | None = None) -> Path:
+    """A copy of the repository's files in a temporary folder: as in the working tree (tracked and new
+    files), or as committed in ``rev``."""
+    dest = Path(tempfile.mkdtemp(prefix="bushframe-mutation-"))
+    if rev:
+        archive = subprocess.run(["git", "archive", rev], cwd=ROOT, capture_output=True, check=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
+        (dest / "bushframe_plugins").symlink_to("plugins", target_is_directory=True)
+        return dest
+    files = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"], cwd=ROOT,
+                           capture_output=True, check=True).stdout.decode().split("\0")
+    for name in filter(None, files):
+        src = ROOT / name
+        if src.is_file():
+            (dest / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / name)
+    (dest / "bushframe_plugins").symlink_to("plugins", target_is_directory=True)
+    return dest
+
+
+def _env(scratch: Path) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(scratch), MPLBACKEND="Agg", PYTHONDONTWRITEBYTECODE="1")
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+    return env
+
+
+def _results(db_path: Path) -> list[dict]:
+    from cosmic_ray.work_db import WorkDB, use_db  # noqa: PLC0415 - only with the optional extra
+
+    out = []
+    with use_db(str(db_path), WorkDB.Mode.open) as db:
+        for item, result in db.completed_work_items:
+            m = item.mutations[0]
+            outcome = result.test_outcome.value if result.test_outcome else result.worker_outcome.value
+            out.append({"operator": m.operator_name, "occurrence": m.occurrence, "line": m.start_pos[0],
+                        "outcome": outcome, "diff": result.diff or ""})
+    return out
+
+
+def mutate_module(module: Path, tests: str | None, timeout: float | None, out_dir: Path,
+                  rev: str | None = None) -> dict:
+    """Run cosmic-ray on one module in a scratch copy; returns its summary (and writes the survivors)."""
+    scratch = _scratch_copy(rev)
+    try:
+        env = _env(scratch)
+        command = f"{sys.executable} -m pytest {_FAST} {selection(module, tests, scratch)}"
+        t0 = time.monotonic()
+        base = subprocess.run(command, shell=True, cwd=scratch, env=env, capture_output=True, text=True)
+        baseline_s = time.monotonic() - t0
+        if base.returncode != 0:
+            raise SystemExit(f"{module}: the selected tests fail without a mutation:\n{base.stdout[-3000:]}")
+        cfg = scratch / "cosmic-ray.toml"
+        cfg.write_text("[cosmic-ray]\n"
+                       f"module-path = {json.dumps(module.as_posix())}\n"
+                       f"timeout = {timeout or max(30.0, 4 * baseline_s):.1f}\n"
+                       "excluded-modules = []\n"
+                       f"test-command = {json.dumps(command)}\n\n"
+                       "[cosmic-ray.distributor]\nname = \"local\"\n\n"
+                       "[cosmic-ray.filters.operators-filter]\n"
+                       f"exclude-operators = {json.dumps(list(EXCLUDED_OPERATORS))}\n", encoding="utf-8")
+        db = scratch / "session.sqlite"
+        cr = [str(Path(sys.executable).parent / "cosmic-ray")]
+        subprocess.run(cr + ["init", str(cfg), str(db)], cwd=scratch, env=env, check=True, capture_output=True)
+        subprocess.run([str(Path(sys.executable).parent / "cr-filter-operators"), str(db), str(cfg)], cwd=scratch,
+                       env=env, check=True, capture_output=True)
+        t0 = time.monotonic()
+        subprocess.run(cr + ["exec", str(cfg), str(db)], cwd=scratch, env=env, check=True, capture_output=True)
+        elapsed = time.monotonic() - t0
+        results = _results(db)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    return _summarise(module, command, results, baseline_s, elapsed, out_dir)
+
+
+def _summarise(module: Path, command: str, results: list[dict], baseline_s, elapsed, out_dir: Path) -> dict:
+    counts = {k: sum(1 for r in results if r["outcome"] == k) for k in ("killed", "survived", "incompetent",
+                                                                      "skipped")}
+    tested = counts["killed"] + counts["survived"]
+    survivors = [r for r in results if r["outcome"] == "survived"]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stem = re.sub(r"[^\w.-]", "_", module.as_posix())
+    lines = [f"# Surviving mutants of {module.as_posix()}\n", f"tests: `{command}`\n"]
+    for r in sorted(survivors, key=lambda r: r["line"]):
+        lines.append(f"\n## line {r['line']}: {r['operator']} #{r['occurrence']}\n\n```diff\n{r['diff']}\n```\n")
+    (out_dir / f"{stem}.survivors.md").write_text("".join(lines), encoding="utf-8")
+    return {"module": module.as_posix(), "mutants": len(results) - counts["skipped"], **counts,
+            "score": counts["killed"] / tested if tested else None, "tests": command,
+            "baseline_s": round(baseline_s, 1), "run_s": round(elapsed, 1),
+            "survivors": [f"line {r['line']}: {r['operator']} #{r['occurrence']}" for r in survivors]}
+
+
+def _table(rows: list[dict]) -> str:
+    head = f"{'module':44} {'mutants':>7} {'killed':>6} {'surv.':>5} {'score':>6} {'time':>8}"
+    out = [head, "-" * len(head)]
+    for r in rows:
+        score = "-" if r["score"] is None else f"{100 * r['score']:.1f}%"
+        out.append(f"{r['module']:44} {r['mutants']:7d} {r['killed']:6d} {r['survived']:5d} {score:>6} "
+                   f"{r['run_s'] / 60:6.1f} m")
+    groups: dict[str, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(r["module"].split("/")[0] if r["module"].startswith("plugins/") else r["module"],
+                          []).append(r)
+    for name, rs in groups.items():
+        if len(rs) > 1:
+            k, s = sum(r["killed"] for r in rs), sum(r["survived"] for r in rs)
+            out.append(f"{name + '/ (all)':44} {sum(r['mutants'] for r in rs):7d} {k:6d} {s:5d} "
+                       f"{100 * k / max(k + s, 1):5.1f}% {sum(r['run_s'] for r in rs) / 60:6.1f} m")
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("modules", nargs="*", help="module files or package folders (default: %(default)s)",
+                    default=list(DEFAULT_MODULES))
+    ap.add_argument("--tests", help="pytest arguments instead of the selection of SELECTIONS")
+    ap.add_argument("--jobs", type=int, default=1, help="modules mutated at the same time (one process each)")
+    ap.add_argument("--timeout", type=float, help="seconds per mutant's test run (default: 4x the baseline)")
+    ap.add_argument("--out", default="out/mutation", help="folder of summary.json and the survivors' diffs")
+    ap.add_argument("--rev", help="mutate the files as committed in this git revision (default: the working tree)")
+    args = ap.parse_args(argv)
+    modules = _expand(args.modules)
+    if not modules:
+        return 2
+    out_dir = (ROOT / args.out).resolve()
+    t0 = time.monotonic()
+    if args.jobs > 1:
+        from concurrent.futures import ThreadPoolExecutor  # noqa: PLC0415 - each job is a subprocess tree
+
+        with ThreadPoolExecutor(args.jobs) as pool:
+            rows = list(pool.map(lambda m: mutate_module(m, args.tests, args.timeout, out_dir, args.rev), modules))
+    else:
+        rows = [mutate_module(m, args.tests, args.timeout, out_dir, args.rev) for m in modules]
+    (out_dir / "summary.json").write_text(json.dumps(rows, indent=1) + "\n", encoding="utf-8")
+    print(_table(rows))
+    print(f"\nwall time {(time.monotonic() - t0) / 60:.1f} min; survivors' diffs in {out_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
