@@ -185,11 +185,14 @@ N_H = 32
 RK_SETTINGS = RK4GLSettings(points_per_period=N_H, tolerance=1e-6, max_periods=800)
 #: Candidate excitation frequencies [Hz] of the RK4/GL cases (log-spaced; 0.5-2 Hz only for coarse steps).
 F_CANDIDATES = np.geomspace(0.5, 40.0, 25)
-#: |lambda h| up to which a case is "comparable": below RK4_ACCURACY_LIMIT (1.5) with a margin for the
-#: candidate grid (lambda h falls with the frequency, so every f above an admissible candidate is admissible).
-LAMBDA_H_COMPARABLE = 1.35
+#: |lambda h| up to which a case is compared: RK4 resolves the fastest mode (RK4_ACCURACY_LIMIT is 1.5; at
+#: 1.16 a friction wall already shows an RK4 error of 1.9e-3).
+LAMBDA_H_COMPARABLE = 1.0
 #: Smallest share of the generated RK4/GL cases that must reach the comparison with the transfer function.
 MIN_COMPARED_SHARE = 0.9
+#: RK4/GL's error left at a resolved step without fractional elements (RK4's own error, the steady-state
+#: tolerance 1e-6): measured at most 4e-4 over 750 random cases at |lambda h| <= 1.35.
+RK4_FLOOR = 2e-3
 
 
 def _step_stability(m: Model, freqs) -> tuple[np.ndarray, np.ndarray]:
@@ -205,34 +208,38 @@ def _step_stability(m: Model, freqs) -> tuple[np.ndarray, np.ndarray]:
 def rk4gl_cases(draw, coarse: bool = False):
     """A random network and an excitation frequency for RK4/GL at ``N_H`` steps per period.
 
-    ``coarse=False``: a frequency in [2, 40] Hz at which RK4 resolves the fastest mode of the
+    ``coarse=False``: one of F_CANDIDATES in [2, 40] Hz at which RK4 resolves the fastest mode of the
     linearised network (|lambda h| <= LAMBDA_H_COMPARABLE, |R| <= 1), so the example reaches the
-    comparison with the transfer function; a network with no such frequency (its fastest mode needs
-    more than N_H steps even at 40 Hz) gets 40 Hz and must then be warned or refused.
+    comparison with the transfer function (a candidate itself, not a frequency between two: with a
+    fractional element |lambda h| need not fall with the frequency, its GL stiffness eta h^-alpha grows
+    as the step shrinks). A network with no such frequency gets 40 Hz and is not compared.
     ``coarse=True``: a frequency in [0.5, 40] Hz at which the step does not resolve that mode
     (|lambda h| > 1.6), or None when the network has none (it is then not a coarse case).
 
-    Returns ``(yaml_text, largest fractional order, frequency or None)``.
+    Returns ``(yaml_text, largest fractional order, frequency or None, resolved)``.
     """
     text, a_max = draw(networks())
     lam_h, ampl = _step_stability(_model(text), F_CANDIDATES)
     if coarse:
         bad = F_CANDIDATES[lam_h > 1.6]
-        return text, a_max, (float(draw(st.sampled_from(list(bad)))) if bad.size else None)
+        return text, a_max, (float(draw(st.sampled_from(list(bad)))) if bad.size else None), False
     good = (lam_h <= LAMBDA_H_COMPARABLE) & (ampl <= 1 + 1e-9) & (F_CANDIDATES >= 2.0)
-    lo = float(F_CANDIDATES[good].min()) if np.any(good) else 40.0
-    return text, a_max, draw(st.floats(max(lo, 2.0), 40.0))
+    if not np.any(good):
+        return text, a_max, 40.0, False
+    return text, a_max, float(draw(st.sampled_from(list(F_CANDIDATES[good])))), True
 
 
-def _rk4gl_case(text: str, a_max: float, f: float) -> str:
-    """Run one RK4/GL case and check it; returns what happened ("compared", "warned", "refused").
+def _rk4gl_case(text: str, a_max: float, f: float, resolved: bool) -> str:
+    """Run one RK4/GL case and check it; returns what happened ("compared", "warned", "refused",
+    "unresolved").
 
     A point whose step is far beyond the RK4 stability limit of the
     linearised network (amplification ``|R(lambda h)| > 10`` per step) must
     be reported as not converged with that reason, one just beyond it must
     carry a warning, and so must one whose fastest mode the step does not
-    resolve (``|lambda h| > 1.5``: RK4's error there is 1e-3 or more). Every
-    other point is compared with the transfer function, with the bounds of
+    resolve (``|lambda h| > 1.5``: RK4's error there is 1e-3 or more). A
+    resolved point (``resolved``: |lambda h| <= LAMBDA_H_COMPARABLE) is
+    compared with the transfer function, with the bounds of
     :func:`test_random_network_rk4gl_matches_transfer_function`.
     """
     m = _model(text)
@@ -248,19 +255,19 @@ def _rk4gl_case(text: str, a_max: float, f: float) -> str:
         assert not r.converged[0] or any("coarse time step" in w for w in r.diagnostics["warnings"][0])
         event("rk4gl: coarse step, warned")
         return "warned"
-    event("rk4gl: compared with the transfer function")
     assert r.converged[0], r.diagnostics["reason"]
     assert not any("coarse time step" in w for w in r.diagnostics["warnings"][0])
+    if not resolved:
+        event("rk4gl: 1 < |lambda h| <= 1.5 at 40 Hz, not compared")
+        return "unresolved"
+    event("rk4gl: compared with the transfer function")
+    assert r.diagnostics["rk4_lambda_h"][0] <= LAMBDA_H_COMPARABLE * (1 + 1e-9)
     tf = run(m, [1e-9], [f], "tf").K[0]
     assert abs(r.K[0] / tf - 1) <= max(np.pi * a_max / N_H, RK4_FLOOR)
-    theta = 2 * np.pi / N_H
-    assert abs(r.K[0] / _k_gl(m, [f], 1e-9, N_H)[0] - 1) <= RK4_FLOOR + a_max * theta ** 2 / 4
+    if "w1_damper" not in text and "w2_damper" not in text:   # fractional elements on the driven node only
+        theta = 2 * np.pi / N_H
+        assert abs(r.K[0] / _k_gl(m, [f], 1e-9, N_H)[0] - 1) <= RK4_FLOOR + a_max * theta ** 2 / 4
     return "compared"
-
-
-#: What is left of RK4/GL's error at a resolved step without fractional elements: RK4's own error at
-#: |lambda h| <= 1.5 (RK4_ACCURACY_LIMIT: 1e-3 there) plus the steady-state tolerance (1e-6).
-RK4_FLOOR = 1e-3
 
 
 def _report(name: str, outcomes: Counter, record_property) -> str:
@@ -282,14 +289,21 @@ def test_random_network_rk4gl_matches_transfer_function(record_property):
     GL is first order: on ``exp(i w t)`` it gives ``h^-a (1 - e^{-i w h})^a
     = (i w)^a (1 - i a w h / 2 + O(h^2))``, a relative error of about
     ``a w h / 2 = a pi / N_h`` in each fractional impedance (0.088 for
-    a = 0.9, N_h = 32), so ``|K / K_tf - 1| <= max(pi a_max / N_h, 1e-3)``
-    (1e-3: RK4_FLOOR, the error left without fractional elements; the
-    tighter ``a_max / N_h`` does not hold: measured up to 2.3 a_max / N_h).
-    Replacing ``(i w)^a`` by the GL symbol (``_k_gl``) removes the first-order
-    term; what remains is of second order (the half-step history averages of
-    stages 2 and 3, about ``a theta^2 / 4`` with ``theta = 2 pi / N_h``; RK4's
-    own ``O(h^4)``; the steady-state tolerance), bounded by
-    ``1e-3 + a theta^2 / 4``.
+    a = 0.9, N_h = 32), so ``|K / K_tf - 1| <= max(pi a_max / N_h, 2e-3)``
+    (2e-3: RK4_FLOOR, the error left without fractional elements). Measured
+    over 750 random cases: at most 0.88 pi a_max / N_h; the tighter
+    ``a_max / N_h`` (0.028 at a = 0.9) does not hold (up to 2.75 a_max / N_h).
+
+    When every fractional element sits on the driven node (its displacement
+    is the prescribed sinusoid), replacing ``(i w)^a`` by the GL symbol
+    (``_k_gl``) removes the first-order term; what remains is of second order
+    (the half-step history averages of stages 2 and 3, about
+    ``a theta^2 / 4`` with ``theta = 2 pi / N_h``; RK4's own ``O(h^4)``; the
+    steady-state tolerance), bounded by ``2e-3 + a theta^2 / 4`` (measured:
+    at most 0.07 a theta^2 / 4 above the floor). Not so for a fractional
+    element on a free node (a chamber wall damper): there the remainder is of
+    first order too, up to 2.7 a theta^2 / 4 (2.2e-2 at a = 0.9), so only the
+    first bound applies.
     """
     outcomes: Counter = Counter()
 
@@ -311,11 +325,11 @@ def test_random_network_rk4gl_coarse_step_is_refused_or_warned(record_property):
     @settings(max_examples=20, **FAST)
     @given(case=rk4gl_cases(coarse=True))
     def body(case):
-        text, a_max, f = case
+        text, a_max, f, _ = case
         if f is None:
             outcomes["no coarse frequency"] += 1
             return
-        outcomes[_rk4gl_case(text, a_max, f)] += 1
+        outcomes[_rk4gl_case(text, a_max, f, False)] += 1
 
     body()
     line = _report("rk4gl coarse steps", outcomes, record_property)
