@@ -191,7 +191,8 @@ LAMBDA_H_COMPARABLE = 1.0
 #: Smallest share of the generated RK4/GL cases that must reach the comparison with the transfer function.
 MIN_COMPARED_SHARE = 0.9
 #: RK4/GL's error left at a resolved step without fractional elements (RK4's own error, the steady-state
-#: tolerance 1e-6): measured at most 4e-4 over 750 random cases at |lambda h| <= 1.35.
+#: tolerance 1e-6): measured at most 4e-4 over 750 random cases at |lambda h| <= 1 (one friction wall at
+#: |lambda h| = 1.16 reached 1.9e-3, hence LAMBDA_H_COMPARABLE = 1).
 RK4_FLOOR = 2e-3
 
 
