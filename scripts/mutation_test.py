@@ -43,8 +43,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Modules mutated when none are given.
-DEFAULT_MODULES = ("plugins/", "bushframe/assembler/equations.py", "bushframe/gl.py",
+#: Modules mutated when none are given (``bushframe/gl.py`` or, once it is a package, ``bushframe/gl/``:
+#: a path that does not exist is skipped with a message).
+DEFAULT_MODULES = ("plugins/", "bushframe/assembler/equations.py", "bushframe/gl.py", "bushframe/gl/",
                    "bushframe/solvers/hb/residual.py")
 
 #: pytest options of every mutant's run: stop at the first failure, no cache, no plugins the tests do not need
@@ -76,6 +77,8 @@ def _expand(paths: list[str]) -> list[Path]:
     for arg in paths:
         p = (ROOT / arg).resolve()
         if not p.exists():
+            if arg in DEFAULT_MODULES:
+                continue
             print(f"skipping {arg}: no such file or folder (renamed or split into a package?)", file=sys.stderr)
             continue
         files = sorted(p.rglob("*.py")) if p.is_dir() else [p]
