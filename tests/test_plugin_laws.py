@@ -143,10 +143,12 @@ def test_cubic_volume_is_the_papers_polynomial_and_its_derivative_the_compliance
 
 
 @pytest.mark.parametrize("b1, b2, b3", [
-    (1.0, 0.0, 1.0), (1.0, 2.9, 1.0), (1.0, -2.9, 1.0),   # 3 b1 b3 > b2^2: C(p) > 0 everywhere
+    (1.0, 0.0, 1.0), (1.0, 1.58, 1.0), (1.0, -1.7, 1.0),  # 3 b1 b3 > b2^2: C(p) > 0 everywhere
     (1.0, 3.0, 3.0),                                        # b2^2 = 3 b1 b3 exactly: C vanishes at one p
-    (1.0, 3.2, 1.0), (1.0, -1.8, 1.0), (2.0, 4.4, 1.5),   # C(p) < 0 on an interval
-    (1.0, 0.0, 0.0), (1.0, 0.0, -1.0), (1.0, 1.0, -1e-9),
+    (1.0, 1.8, 1.0), (1.0, -1.8, 1.0), (1.0, 2.9, 1.0),   # 3 b1 b3 < b2^2: C(p) < 0 on an interval
+    (2.0, 4.4, 1.5), (1.0, 3.2, 1.0),
+    (1.0, 0.0, 0.0), (1.0, 0.0, -1.0), (1.0, 1.0, -1e-9),  # b3 <= 0: C(p) -> -inf (or V quadratic)
+    (-1.0, 0.0, -1.0),                                      # C(p) = -3 p^2 - 1 < 0 everywhere, 3 b1 b3 > 0
 ])
 def test_monotonicity_check_agrees_with_the_roots_of_the_compliance(b1, b2, b3):
     """V_c is strictly increasing with a positive compliance everywhere exactly when C(p) = 3 b3 p^2 +
