@@ -54,7 +54,8 @@ def _reversed_iv1() -> Model:
 
 def _models():
     out = [(n, load_model(MODEL_DEFS / f"{n}.yaml")) for n in MODEL_NAMES]
-    return out + [("IV-1-reversed", _reversed_iv1())]
+    dual = MODEL_DEFS.parent / "examples" / "tutorials" / "IV-1-dual-track.yaml"    # two inertances
+    return out + [("IV-1-reversed", _reversed_iv1()), ("IV-1-dual-track", load_model(dual))]
 
 
 MODELS = _models()
@@ -85,21 +86,26 @@ def test_jacobian_is_the_derivative_of_the_residual(name, model):
     B = 3
     prep = asm.prepare(model.parameters.evaluate(np.array([1e-4, 1e-3, 2e-3])), B)
     rng = np.random.default_rng(7)
-    z, x, xdot, d = _instant(asm, prep, rng)
+    z, x, xdot, d = _instant(asm, prep, rng, scale=0.1)    # friction |sigma v| ~ 1: curved, not saturated
     inst = asm.frozen(prep, z, x, xdot, d)
     y, ok, _ = asm.solve(prep, z, x, xdot, d, np.zeros((B, asm.layout.m)))
     y = y * (1 + 0.1 * rng.normal(size=y.shape))        # off the solution: the nonlinear terms matter
     _, J, _, _ = asm.evaluate(prep, inst, y)
     for c in range(asm.layout.m):
-        h = 1e-4 * (np.abs(y[:, c]) + 1e-6 * np.max(np.abs(y[:, c])) + 1e-15)   # rounding of absolute pressures
-        yp, ym = y.copy(), y.copy()
-        yp[:, c] += h
-        ym[:, c] -= h
-        rp, rm = asm.evaluate(prep, inst, yp, jac=False)[0], asm.evaluate(prep, inst, ym, jac=False)[0]
-        fd = (rp - rm) / (2 * h[:, None])
-        scale = np.max(np.abs(fd), axis=1, keepdims=True) + np.max(np.abs(J[:, :, c]), axis=1, keepdims=True)
-        np.testing.assert_allclose(J[:, :, c], fd, rtol=1e-5, atol=1e-7 * np.max(scale),
-                                   err_msg=f"{name}: column {asm.layout.unknown_names[c]}")
+        # two steps: 1e-4 is accurate where the law is curved (friction), 1e-2 where rounding of the absolute
+        # pressures swamps a small term (turbulent |q|^0.75 q at tiny q); a wrong Jacobian matches neither
+        err = None
+        for rel in (1e-4, 1e-2):
+            h = rel * (np.abs(y[:, c]) + 1e-6 * np.max(np.abs(y[:, c])) + 1e-15)
+            yp, ym = y.copy(), y.copy()
+            yp[:, c] += h
+            ym[:, c] -= h
+            rp, rm = asm.evaluate(prep, inst, yp, jac=False)[0], asm.evaluate(prep, inst, ym, jac=False)[0]
+            fd = (rp - rm) / (2 * h[:, None])
+            scale = np.max(np.abs(fd), axis=1, keepdims=True) + np.max(np.abs(J[:, :, c]), axis=1, keepdims=True)
+            e = np.abs(J[:, :, c] - fd) / (1e-5 * np.abs(fd) + 1e-7 * np.max(scale) + 1e-300)
+            err = e if err is None else np.minimum(err, e)
+        assert np.all(err <= 1), f"{name}: column {asm.layout.unknown_names[c]}: {J[:, :, c]} vs {fd}"
 
 
 @pytest.mark.parametrize("name, model", MODELS, ids=[n for n, _ in MODELS])
@@ -272,17 +278,19 @@ def test_structural_refusals_name_the_node_or_element():
     cases = [
         ("  - {name: k, type: spring, between: [sleeve, n], k: 1.0e5}\n"
          "  - {name: k2, type: spring, between: [n, ground], k: 1.0e5}\n",
-         "mechanical node 'n': its velocity is not fixed"),
+         "mechanical node 'n': its velocity is not fixed", 1),
         ("  - {name: k, type: spring, between: [sleeve, ground], k: 1.0e5}\n"
          "  - {name: a, type: pumping_area, mechanical: [sleeve, ground], hydraulic: [c, d], A: 1.0e-3}\n"
          "  - {name: i1, type: inertance, between: [c, d], I: 1.0e7}\n",
-         "hydraulic node 'c': its pressure is not determined"),
+         "hydraulic node 'c': its pressure is not determined", 2),   # and 'd'
+
     ]
-    for net, needle in cases:
+    for net, needle, n_problems in cases:
         with pytest.raises(BushframeError) as exc:
             _model_text(f"bushframe: 1\nname: bad\nnetwork:\n{net}excitation: {{node: sleeve}}\n").assembly()
         msg = str(exc.value)
         assert "cannot be assembled" in msg and needle in msg, msg
+        assert msg.count(": its ") == n_problems, msg       # those problems alone
         assert "m.yaml:4:" in msg, msg                      # placed at the first element of the network
 
 
@@ -372,3 +380,60 @@ def test_newton_that_does_not_converge_is_not_reported_converged(cube_root_regis
     assert np.all(np.isfinite(y))
     q = y[:, lay.unknown_names.index("q[q3]")]
     assert abs(q[0]) == pytest.approx(1.0e-6 * 2.0 ** 40, rel=1e-6) and q[1] == 0.0
+
+
+def test_chambers_rest_at_their_absolute_p0():
+    """Model III: both chamber compliances rest at the absolute p0 = 121.3 kPa of the model file."""
+    m = load_model(MODEL_DEFS / "III.yaml")
+    asm = m.assembly()
+    prep = asm.prepare(m.parameters.evaluate(np.full(2, 1e-3)), 2)
+    z = asm.rest_state(prep)
+    cols = [asm.layout.state_names.index(n) for n in asm.layout.state_names if n.startswith("dp[")]
+    assert len(cols) == 2
+    np.testing.assert_array_equal(z[:, cols], np.full((2, 2), 1.213e5))
+
+
+class _LaggedSpring(MechanicalElement):
+    """A spring whose force lags: dz/dt = (k u - z) / tau, F = z."""
+
+    type_name = "test_equations_lagged_spring"
+    summary = "lagged spring"
+    law = r"F = z,\ \dot z = (k u - z) / \tau"
+    parameters = (ParamSpec("k", "N/m", "stiffness", min=0.0), ParamSpec("tau", "s", "lag", min=0.0))
+    states = ("z",)
+    depends_on = ()
+
+    def force(self, p, u, v, d, z):
+        return z[0] + 0 * p["k"]
+
+    def state_rhs(self, p, u, v, d, z):
+        return ((p["k"] * u - z[0]) / p["tau"])[None, :]
+
+    def impedance(self, p, s):
+        return p["k"] / (1 + p["tau"] * np.asarray(s, dtype=complex))
+
+
+def test_internal_state_sees_the_relative_displacement_of_its_ports():
+    registry.add(_LaggedSpring, origin="tests/test_equations.py")
+    try:
+        m = _model_text(textwrap.dedent("""\
+            bushframe: 1
+            name: lagged
+            network:
+              - {name: ls, type: test_equations_lagged_spring, between: [sleeve, n], k: 4.0e5, tau: 1.0e-3}
+              - {name: c2, type: fractional_damper, between: [n, ground], eta: 1.0e3, alpha: 1.0}
+            excitation: {node: sleeve}
+            """))
+        asm = m.assembly()
+        lay = asm.layout
+        prep = asm.prepare(m.parameters.evaluate(np.full(3, 1e-3)), 3)
+        z = np.zeros((3, lay.n_states))
+        iu, iz = lay.state_names.index("u[n]"), lay.state_names.index("ls.z")
+        z[:, iu] = [1e-5, -2e-5, 3e-5]
+        z[:, iz] = [5.0, 12.0, -7.0]
+        x, xdot = np.array([2e-4, 0.0, -1e-4]), np.zeros(3)
+        y, ok, _ = asm.solve(prep, z, x, xdot, {}, np.zeros((3, lay.m)))
+        dz = asm.derivatives(prep, z, y, x, xdot, {})
+        np.testing.assert_allclose(dz[:, iz], (4.0e5 * (x - z[:, iu]) - z[:, iz]) / 1.0e-3, rtol=1e-12)
+    finally:
+        registry.remove(_LaggedSpring.type_name)
