@@ -283,6 +283,14 @@ def test_structural_refusals_name_the_node_or_element():
          "  - {name: a, type: pumping_area, mechanical: [sleeve, ground], hydraulic: [c, d], A: 1.0e-3}\n"
          "  - {name: i1, type: inertance, between: [c, d], I: 1.0e7}\n",
          "hydraulic node 'c': its pressure is not determined", 2),   # and 'd'
+        # nodes a and b are fixed by dampers (velocity columns 0 and 1), n is not: n alone is named
+        ("  - {name: ka, type: spring, between: [sleeve, a], k: 1.0e5}\n"
+         "  - {name: ca, type: fractional_damper, between: [a, ground], eta: 1.0e3, alpha: 1.0}\n"
+         "  - {name: kb, type: spring, between: [sleeve, b], k: 1.0e5}\n"
+         "  - {name: cb, type: fractional_damper, between: [b, ground], eta: 1.0e3, alpha: 1.0}\n"
+         "  - {name: kn, type: spring, between: [sleeve, n], k: 1.0e5}\n"
+         "  - {name: kn2, type: spring, between: [n, ground], k: 1.0e5}\n",
+         "mechanical node 'n': its velocity is not fixed", 1),
 
     ]
     for net, needle, n_problems in cases:
