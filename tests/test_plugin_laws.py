@@ -223,7 +223,7 @@ def test_friction_diagnosis_is_the_largest_sigma_v_and_warns_below_sliding():
     el = registry.get("tanh_friction")("wall_friction")
     sigma = 1000.0
     V = np.array([0.5, 0.99, 1.01, 5.0, 2.0]) / sigma          # sigma V = 0.5, 0.99, 1.01, 5, 2
-    mu = np.array([4.0, 4.0, 4.0, 4.0, 0.0])
+    mu = np.array([4.0, 4.0, 0.5, 4.0, 0.0])                    # a weak friction (0.5 N) is friction too
     t = np.arange(64) / 64
     v = V[:, None] * np.cos(2 * np.pi * t)[None, :]
     found = el.diagnose({"mu": mu, "sigma": np.full(5, sigma)}, {"u": 0 * v, "v": v, "F": 0 * v})
