@@ -37,7 +37,7 @@ RANGES = [
     ("fractional_damper", {"alpha": 0.3}, "eta", [-1.0], [0.0]),
     ("tanh_friction", {"sigma": 1e3}, "mu", [-1.0], [0.0]),
     ("tanh_friction", {"mu": 4.0}, "sigma", [0.0, -1.0], [1e-3]),  # tanh(sigma v)/sigma: sigma > 0
-    ("inertance", {}, "I", [0.0, -1.0], [1e3]),                    # dq/dt = dp / I
+    ("inertance", {}, "I", [0.0, -1.0], [0.5, 1e3]),               # dq/dt = dp / I
     ("resistor", {}, "R", [-1.0], [0.0]),                          # R = 0: a short, still passive
     ("turbulent_resistor", {"beta": 1.52e11}, "xi", [0.0, -1.0], [1e-3]),
     ("turbulent_resistor", {"xi": 2.0}, "beta", [-1.0], [0.0]),
