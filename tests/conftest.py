@@ -13,6 +13,12 @@ ROOT = Path(__file__).resolve().parents[1]
 MODEL_DEFS = builtin_models_dir()
 MODEL_NAMES = ["I", "II", "III", "IV-0", "IV-1", "IV-2"]
 DATA_CSV = example_data_dir() / "measured_dynamic_stiffness.csv"
+#: The clone's examples/ folder (tutorial models, sweep studies): absent where the tests run outside the clone
+#: against an installed wheel (.ci/run's wheel stage), so tests reading it skip there and say why.
+EXAMPLES = ROOT / "examples"
+needs_clone = pytest.mark.skipif(not EXAMPLES.is_dir(),
+                                 reason=f"reads the clone's examples/ folder, not present at {EXAMPLES} "
+                                        "(tests run outside the clone against the installed wheel)")
 
 
 def interrupt_after(k: int):

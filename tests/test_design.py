@@ -23,7 +23,7 @@ from bushframe.model import load_model
 from bushframe.solvers.hb import HBSettings
 from bushframe.sweep import run
 
-from conftest import DATA_CSV, MODEL_DEFS, ROOT
+from conftest import DATA_CSV, MODEL_DEFS, ROOT, needs_clone
 
 RUNNER = CliRunner()
 
@@ -295,6 +295,7 @@ def test_resume_refuses_a_folder_of_another_study(tmp_path):
         run_study(other, model, tmp_path / "out", resume=True)
 
 
+@needs_clone
 def test_shipped_tolerance_study_loads(tmp_path):
     study, model = load_study(ROOT / "examples" / "sweeps" / "tolerance-IV-1.yaml")
     assert study.keys == ["k_r", "I_i", "eta_c", "A_x"] and len(make_variants(study)) == 96

@@ -9,12 +9,13 @@ import subprocess
 import pyarrow.parquet as pq
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, needs_clone
 
 SCRIPT = ROOT / "examples" / "sweeps" / "run-tolerance.sh"
 
 
 @pytest.mark.slow
+@needs_clone
 @pytest.mark.skipif(shutil.which("bash") is None or shutil.which("bushframe") is None,
                     reason="needs bash and the bushframe command on PATH")
 def test_tolerance_tutorial_runs_and_its_claims_hold(tmp_path):

@@ -28,7 +28,7 @@ from bushframe.schema import network_from_data
 from bushframe.sweep import run
 from bushframe.yamlio import load_yaml
 
-from conftest import MODEL_DEFS, MODEL_NAMES
+from conftest import EXAMPLES, MODEL_DEFS, MODEL_NAMES
 
 
 def _model_text(text: str, name: str = "m.yaml") -> Model:
@@ -54,8 +54,11 @@ def _reversed_iv1() -> Model:
 
 def _models():
     out = [(n, load_model(MODEL_DEFS / f"{n}.yaml")) for n in MODEL_NAMES]
-    dual = MODEL_DEFS.parent / "examples" / "tutorials" / "IV-1-dual-track.yaml"    # two inertances
-    return out + [("IV-1-reversed", _reversed_iv1()), ("IV-1-dual-track", load_model(dual))]
+    out.append(("IV-1-reversed", _reversed_iv1()))
+    dual = EXAMPLES / "tutorials" / "IV-1-dual-track.yaml"    # two inertances; a file of the clone only
+    if dual.is_file():
+        out.append(("IV-1-dual-track", load_model(dual)))
+    return out
 
 
 MODELS = _models()
