@@ -8,11 +8,12 @@ import numpy as np
 from ...assembler import Assembly, Prepared
 from ...errors import SolverInterrupted
 from ..base import Reason, SteadyState
-from ..diagnostics import apply_diagnoses, diagnosed_elements
+from ..diagnostics import apply_diagnoses
 from .fourier import _resample
 from .ladder import _Ladder
 from .linalg import _blas_threads
 from .machinery import _HB
+from .newton import _put_signals
 from .settings import HBSettings, HBStart
 from .structure import _Rows, _Structure
 
@@ -186,17 +187,20 @@ def _solve(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m, settings: HBSetting
             for H, M, warm in ladder.levels(pend):
                 # taken here, not when the levels are listed: rows an earlier level moved to (H, M) join now
                 group = ladder.rows_at(pend, H, M, warm)
-                _solve_level(hb, ladder, rows_all.take(group), group, H, M, warm, freq)
+                if len(group):
+                    _solve_level(hb, ladder, rows_all.take(group), group, H, M, warm, freq)
             if progress is not None:
                 progress(int(np.count_nonzero(ladder.finished)), B)
     except KeyboardInterrupt:
         # Ctrl-C: hand back the rows that had finished (their K, converged and reason are final)
         done = ladder.interrupt()
         kept = {b: v for b, v in ladder.final.items() if done[b]}
-        raise SolverInterrupted(ladder.result(None, _state_of(kept, B), t_start), done) from None
+        res = ladder.result(None, _state_of(kept, B), t_start)
+        _element_diagnostics(hb, rows_all, ladder, res)
+        raise SolverInterrupted(res, done) from None
     traces = _traces(hb, rows_all, ladder.final, freq, settings) if settings.traces else None
     res = ladder.result(traces, _state_of(ladder.final, B), t_start)
-    _element_diagnostics(hb, rows_all, ladder.final, res)
+    _element_diagnostics(hb, rows_all, ladder, res)
     return res
 
 
@@ -208,16 +212,18 @@ def _solve_level(hb: _HB, ladder: _Ladder, rows: _Rows, group: np.ndarray, H: in
     retried by continuation in frequency (``settings.continuation``).
     """
     settings = hb.settings
-    Z = np.stack([ladder.Z[b] for b in group])
-    Y = np.stack([ladder.Y[b] for b in group])
-    Z, Y, ok, its, res, why, FT, pm = hb.newton(rows, Z, Y, H, settings.max_iterations)
+    Z, Y = ladder.states(group)
+    signals: dict = {}
+    Z, Y, ok, its, res, why, FT, pm = hb.newton(rows, Z, Y, H, settings.max_iterations, signals=signals,
+                                                tol=ladder.tolerance(group))
     ladder.iters[group] += its
-    if settings.continuation and not warm and np.all(ladder.first[group]) and np.any(ok) and not np.all(ok):
-        Z, Y, ok, its2, res, why, FT, pm = _continuation(hb, rows, Z, Y, ok, res, why, FT, pm, H, freq[group])
+    first = ~ladder.refined[group]
+    if settings.continuation and not warm and np.all(first) and np.any(ok) and not np.all(ok):
+        Z, Y, ok, its2, res, why, FT, pm = _continuation(hb, rows, Z, Y, ok, res, why, FT, pm, H, freq[group],
+                                                         signals)
         ladder.iters[group] += its2
     K, rt = _stiffness(np.where(ok[:, None], FT, 0.0), rows.amp)
-    for q, b in enumerate(group):
-        ladder.record(b, H, M, ok[q], res[q], why[q], K[q], rt[q], pm[q], Z[q], Y[q])
+    ladder.after_solve(group, H, M, ok, res, why, K, rt, pm, Z, Y, signals)
 
 
 def _group_keys(rows: _Rows) -> np.ndarray:
@@ -229,7 +235,7 @@ def _group_keys(rows: _Rows) -> np.ndarray:
     return lab.reshape(-1)
 
 
-def _continuation(hb: _HB, rows: _Rows, Z, Y, ok, res, why, FT, pm, H, freq):
+def _continuation(hb: _HB, rows: _Rows, Z, Y, ok, res, why, FT, pm, H, freq, signals: dict | None = None):
     """Retry failed rows from converged rows of the same group, nearest in frequency first.
 
     A failed row starts from its converged neighbour's solution at the
@@ -258,10 +264,12 @@ def _continuation(hb: _HB, rows: _Rows, Z, Y, ok, res, why, FT, pm, H, freq):
             s2 = rows.take(tried[rem])
             Zc, Yc = Z[src[tried[rem]]].copy(), Y[src[tried[rem]]].copy()
             okc = np.ones(len(rem), dtype=bool)
+            sig: dict = {}
             for j in range(1, nsub + 1):
                 s2.omega = om_s[rem] + (om_t[rem] - om_s[rem]) * (j / nsub)
                 s2.rscale = None
-                Zc, Yc, okj, itj, rj, wj, FTj, pj = hb.newton(s2, Zc, Yc, H, maxit)
+                sig = {}
+                Zc, Yc, okj, itj, rj, wj, FTj, pj = hb.newton(s2, Zc, Yc, H, maxit, signals=sig)
                 its[tried[rem]] += itj
                 okc &= okj
             for n_, q in enumerate(rem):
@@ -269,6 +277,9 @@ def _continuation(hb: _HB, rows: _Rows, Z, Y, ok, res, why, FT, pm, H, freq):
                     t = tried[q]
                     done[q] = True
                     Z[t], Y[t], res[t], FT[t], pm[t], why[t] = Zc[n_], Yc[n_], rj[n_], FTj[n_], pj[n_], ""
+                    if signals is not None:
+                        _put_signals(signals, {i: {k: v[n_:n_ + 1] for k, v in d.items()} for i, d in sig.items()},
+                                     [t], slice(None), rows.R)
         ok[tried[done]] = True
         if not np.any(done):
             break
@@ -324,30 +335,18 @@ def _traces(hb: _HB, rows_all: _Rows, final: dict, freq, settings: HBSettings) -
     return tr
 
 
-def _element_diagnostics(hb: _HB, rows_all: _Rows, final: dict, res: SteadyState) -> None:
-    """:meth:`Element.diagnose` of the converged rows, from their own M instants (no new solve)."""
-    asm = hb.asm
-    diagnosed = diagnosed_elements(asm.network)
-    if not diagnosed or not final:
+def _element_diagnostics(hb: _HB, rows_all: _Rows, ladder: _Ladder, res: SteadyState) -> None:
+    """:meth:`Element.diagnose` of the converged rows, from the signals of their last Newton evaluation."""
+    if not hb.diagnosed:
         return
-    lay = asm.layout
-    groups: dict = {}
-    for b, (Zb, Yb) in final.items():
-        groups.setdefault((Zb.shape[-1], Yb.shape[0]), []).append(b)
-    for (N1, M), bs in groups.items():
-        bs = np.array(sorted(bs))
-        H = (N1 - 1) // 2
-        rows = rows_all.take(bs)
-        Z = np.stack([final[b][0] for b in bs])
-        Y = np.stack([final[b][1] for b in bs])
-        ev = hb.evaluate(rows, Z, Y, H, jac=False, full=True)
-        n = len(bs)
-        xs, vs = hb.excitation(rows, M)
-        z = np.moveaxis(ev["z"].reshape(n, M, -1), -1, 0)          # (n_states, n, M)
-        y = np.moveaxis(Y, -1, 0)                                   # (m, n, M)
-        F = np.moveaxis(ev["F"].reshape(n, M, -1), -1, 0)           # (n_mech, n, M)
-        signals = {i: lay.signals(i, z, y, xs, vs, F) for i in diagnosed}
-        apply_diagnoses(res, asm.network, rows.prep.eparams, bs, signals)
+    eparams = rows_all.prep.eparams
+    for rows, signals in ladder.diagnosed:
+        keep = rows[res.converged[rows]] if len(rows) else rows
+        if not len(keep):
+            continue
+        pos = np.flatnonzero(res.converged[rows])
+        sig = {i: {k: v[pos] for k, v in d.items()} for i, d in signals.items()}
+        apply_diagnoses(res, hb.asm.network, [{k: v[keep] for k, v in ep.items()} for ep in eparams], keep, sig)
 
 
 def _stiffness(FT: np.ndarray, amp: np.ndarray):

@@ -87,50 +87,43 @@ def _resample(Y: np.ndarray, M2: int) -> np.ndarray:
 # products with time-varying samples (Toeplitz plus Hankel in the harmonic index)
 # ---------------------------------------------------------------------------
 
-_PRODUCT_MAPS: dict = {}
-
-
-def _product_map(H: int, M: int):
-    """Gather indices and signs of :func:`_product_matrix` for (H, M), cached."""
-    key = (H, M)
-    if key not in _PRODUCT_MAPS:
-        k = np.arange(H + 1)
-        km = (k[:, None] - k[None, :]) % M
-        kp = (k[:, None] + k[None, :]) % M
-        N1 = 2 * H + 1
-        i1 = np.empty((N1, N1), dtype=np.intp)
-        i2 = np.empty((N1, N1), dtype=np.intp)
-        s1 = np.empty((N1, N1))
-        s2 = np.empty((N1, N1))
-        # v = [Re gamma (M), Im gamma (M)]; entry = s1 v[i1] + s2 v[i2]
-        i1[:H + 1, :H + 1], i2[:H + 1, :H + 1] = km, kp                         # a <- a: Re(g_- + g_+)
-        s1[:H + 1, :H + 1], s2[:H + 1, :H + 1] = 1.0, 1.0
-        i1[:H + 1, H + 1:], i2[:H + 1, H + 1:] = M + km[:, 1:], M + kp[:, 1:]   # a <- b: Im(g_- - g_+)
-        s1[:H + 1, H + 1:], s2[:H + 1, H + 1:] = 1.0, -1.0
-        i1[H + 1:, :H + 1], i2[H + 1:, :H + 1] = M + km[1:, :], M + kp[1:, :]   # b <- a: -Im(g_- + g_+)
-        s1[H + 1:, :H + 1], s2[H + 1:, :H + 1] = -1.0, -1.0
-        i1[H + 1:, H + 1:], i2[H + 1:, H + 1:] = km[1:, 1:], kp[1:, 1:]         # b <- b: Re(g_- - g_+)
-        s1[H + 1:, H + 1:], s2[H + 1:, H + 1:] = 1.0, -1.0
-        s1[0] *= 0.5                                                           # the mean row
-        s2[0] *= 0.5
-        _PRODUCT_MAPS[key] = (i1.reshape(-1), i2.reshape(-1), s1.reshape(-1), s2.reshape(-1))
-    return _PRODUCT_MAPS[key]
-
-
-def _product_matrix(g: np.ndarray, H: int) -> np.ndarray:
+def _product_matrix(g: np.ndarray, H: int, out: np.ndarray | None = None, sign: float = 1.0) -> np.ndarray:
     """Matrix (..., N1, N1) of ``Z -> P[g(t) * E Z]`` for samples g (..., M).
 
-    Built from the DFT of g (Toeplitz plus Hankel in the harmonic index),
-    discrete-exact for any ``M >= 2H + 1``.
+    Built from the DFT ``gamma`` of g as Toeplitz plus Hankel blocks in the
+    harmonic index (``gamma_{i-j} +- gamma_{i+j}``, read through strided
+    windows of ``gamma``), discrete-exact for any ``M >= 2H + 1``. With
+    ``out`` the matrix times ``sign`` is added to it (any strides) instead.
     """
     M = g.shape[-1]
-    gam = np.fft.fft(g, axis=-1) * (1.0 / M)
-    v = np.concatenate([gam.real, gam.imag], axis=-1)
-    i1, i2, s1, s2 = _product_map(H, M)
+    n = np.arange(-H, 2 * H + 1)
+    if M >= 4 * H + 1:                                             # gamma_n for |n| <= 2H from the real FFT
+        half = np.fft.rfft(g, axis=-1) * (1.0 / M)
+        ext = half[..., np.abs(n)]
+        ext[..., :H] = ext[..., :H].conj()
+    else:
+        ext = (np.fft.fft(g, axis=-1) * (1.0 / M))[..., n % M]
+    win = np.lib.stride_tricks.sliding_window_view
+    hank = win(ext[..., H:], H + 1, axis=-1)                       # gamma_{i+j}
+    toep = win(ext[..., ::-1], H + 1, axis=-1)[..., 2 * H:H - 1 if H else None:-1, :]   # gamma_{i-j}
+    plus = toep + hank
+    minus = toep - hank
+    plus[..., 0, :] *= 0.5                                          # the mean row
     N1 = 2 * H + 1
-    out = v[..., i1] * s1
-    out += v[..., i2] * s2
-    return out.reshape(g.shape[:-1] + (N1, N1))
+    if out is None:
+        out = np.empty(g.shape[:-1] + (N1, N1))
+        out[..., :H + 1, :H + 1] = plus.real                        # a <- a
+        out[..., :H + 1, H + 1:] = minus.imag[..., :, 1:]           # a <- b
+        out[..., H + 1:, :H + 1] = -plus.imag[..., 1:, :]           # b <- a
+        out[..., H + 1:, H + 1:] = minus.real[..., 1:, 1:]          # b <- b
+        out[..., 0, H + 1:] *= 0.5
+        return out
+    minus[..., 0, :] *= 0.5
+    out[..., :H + 1, :H + 1] += sign * plus.real
+    out[..., :H + 1, H + 1:] += sign * minus.imag[..., :, 1:]
+    out[..., H + 1:, :H + 1] -= sign * plus.imag[..., 1:, :]
+    out[..., H + 1:, H + 1:] += sign * minus.real[..., 1:, 1:]
+    return out
 
 
 def _product_blocks(g: np.ndarray, H: int) -> np.ndarray:

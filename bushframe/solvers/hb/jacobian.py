@@ -7,9 +7,33 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fourier import _analyse, _ddt, _ddt_rows, _frac_coeffs, _frac_cols, _product_blocks, _synth
+from .fourier import _analyse, _ddt, _ddt_rows, _frac_coeffs, _frac_cols, _product_matrix, _synth
 from .linalg import _gmres, _solve_small
 from .structure import _Rows
+
+
+def _as_entry(g: np.ndarray):
+    """Samples (R, M) of a partial as ``(R, 1)`` when constant over the period, else as they are."""
+    scale = np.max(np.abs(g)) if g.size else 0.0
+    if np.all(np.abs(g - g[:, :1]) <= 1e-14 * scale):
+        return g[:, :1]
+    return g
+
+
+def _diagonal(A: np.ndarray) -> np.ndarray:
+    """Writable view (R, N) of the diagonals of the square matrices A (R, N, N) (any strides)."""
+    return np.lib.stride_tricks.as_strided(A, shape=A.shape[:2], strides=(A.strides[0], A.strides[1] + A.strides[2]),
+                                           writeable=True)
+
+
+def _varies(v) -> bool:
+    """Whether a partial is a per-instant array (R, M) rather than a float or (R, 1) constant."""
+    return np.ndim(v) == 2 and v.shape[1] > 1
+
+
+def _per_row(v, R: int) -> np.ndarray:
+    """A float or (R, 1) value as (R, 1)."""
+    return np.broadcast_to(np.asarray(v, dtype=float).reshape(-1, 1), (R, 1))
 
 
 class _Jacobian:
@@ -20,48 +44,85 @@ class _Jacobian:
         """State Jacobian (R, n_s N1, n_s N1) after the elimination of y.
 
         ``hz4`` (R, n_s, n_s, M), ``hd4`` (R, n_s, nfe, M): eliminated partials
-        of the state rates at the instants; ``gp`` (R*M, n_s): ``dg/dz``.
+        of the state rates at the instants; ``gp`` (R*M, n_s) or (R, M, n_s):
+        ``dg/dz`` (any strides).
+        """
+        structure = self.structure
+        R, n_s = rows.R, structure.n_s
+        hz = {(l, k): _as_entry(hz4[:, l, k]) for l in range(n_s) for k in range(n_s) if np.any(hz4[:, l, k])}
+        hd = {(l, j): _as_entry(hd4[:, l, j]) for l in range(n_s) for j in range(len(structure.fe))
+              if np.any(hd4[:, l, j])}
+        gpr = gp.reshape(R, M, n_s)
+        com = {int(l): gpr[:, :, l] for l in np.flatnonzero(structure.is_com)}
+        return self.assemble_jacobian(rows, H, hz, hd, com)
+
+    def assemble_jacobian(self, rows: _Rows, H: int, hz: dict, hd: dict, com: dict) -> np.ndarray:
+        """State Jacobian (R, n_s N1, n_s N1) from sparse partials.
+
+        ``hz`` ``(state, state) ->`` and ``hd`` ``(state, j) ->`` values of
+        the eliminated rate partials (floats or ``(R, 1)`` arrays for
+        partials constant over the period, ``(R, M)`` otherwise), ``com``
+        ``state -> dg/dz (R, M)`` of the compliance states. The blocks are
+        written into one (R, n_s, N1, n_s, N1) array: ``D`` (``D T(g')`` for
+        compliance states) on the diagonal, ``-T(h_z)`` and ``-T(h_d) Lambda``
+        with ``T`` the product matrices of the time-varying partials and
+        scaled identities (``Lambda``) for the constant ones, the invariants
+        in the pivots' mean rows.
         """
         structure = self.structure
         R, n_s = rows.R, structure.n_s
         N1 = 2 * H + 1
-        J = np.zeros((R, n_s, n_s, N1, N1))
+        J = np.zeros((R, n_s, N1, n_s, N1))
         if n_s == 0:
             return J.reshape(R, 0, 0)
-        hz = hz4.reshape(R, n_s * n_s, M)
-        nz = np.flatnonzero(np.any(hz != 0.0, axis=(0, 2)))
-        if len(nz):
-            J.reshape(R, n_s * n_s, N1, N1)[:, nz] = -_product_blocks(hz[:, nz], H)
-        Dm = _ddt_rows(np.broadcast_to(np.eye(N1), (R, N1, N1)), rows.omega)
-        Tc = {}
-        gpr = gp.reshape(R, M, n_s)
-        for l in range(n_s):
-            if structure.is_com[l]:
-                Tc[l] = _product_blocks(gpr[:, None, :, l], H)[:, 0]
-                J[:, l, l] += _ddt_rows(Tc[l], rows.omega)
+        varying = [(("d",) + key, v) for key, v in hd.items() if _varies(v)]
+        varying += [(("c", l, None), v) for l, v in com.items()]
+        blocks = _product_matrix(np.stack([v for _, v in varying], axis=1), H) if varying else None
+        T_of = {key: blocks[:, n] for n, (key, _) in enumerate(varying)}
+        ia, ib = 1 + np.arange(H), H + 1 + np.arange(H)
+        fe = structure.fe
+        if len(fe):
+            mc, ms = _frac_coeffs(rows.omega, rows.alpha[:, np.asarray(fe)], H)
+        for (l, k), v in hz.items():
+            Jlk = J[:, l, :, k, :]
+            if _varies(v):
+                _product_matrix(v, H, out=Jlk, sign=-1.0)
             else:
-                J[:, l, l] += Dm
-        if len(structure.fe):
-            hd = hd4
-            fidx = np.asarray(structure.fe)
-            mc, ms = _frac_coeffs(rows.omega, rows.alpha[:, fidx], H)
-            for j, f in enumerate(structure.fe):
-                ls = np.flatnonzero(np.any(hd[:, :, j] != 0.0, axis=(0, 2)))
-                if not len(ls):
+                _diagonal(Jlk)[...] -= _per_row(v, R)
+        for (l, j), v in hd.items():
+            f = fe[j]
+            if ("d", l, j) in T_of:
+                TL = _frac_cols(T_of[("d", l, j)][:, None, None], mc[:, j:j + 1], ms[:, j:j + 1])[:, 0, 0]
+            else:
+                TL = None
+                c = _per_row(v, R)
+            for lp in np.flatnonzero(structure.Cf[f]):
+                Jl = J[:, l, :, lp, :]
+                if TL is not None:
+                    Jl -= structure.Cf[f, lp] * TL
                     continue
-                T = _product_blocks(hd[:, ls, j], H)                     # (R, nl, N1, N1)
-                TL = _frac_cols(T[:, :, None], mc[:, j:j + 1], ms[:, j:j + 1])[:, :, 0]
-                for lp in np.flatnonzero(structure.Cf[f]):
-                    J[:, ls, lp] -= structure.Cf[f, lp] * TL
+                w = structure.Cf[f, lp] * c
+                Jl[:, ia, ia] -= w * mc[:, j]
+                Jl[:, ib, ib] -= w * mc[:, j]
+                Jl[:, ia, ib] -= w * ms[:, j]
+                Jl[:, ib, ia] += w * ms[:, j]
+        kw = rows.omega[:, None] * np.arange(1, H + 1)
+        for l in range(n_s):
+            Jll = J[:, l, :, l, :]
+            if structure.is_com[l]:
+                Jll += _ddt_rows(T_of[("c", l, None)], rows.omega)
+            else:
+                Jll[:, ia, ib] += kw
+                Jll[:, ib, ia] -= kw
         for inv in structure.invariants:
             p = inv["pivot"]
-            J[:, p, :, 0, :] = 0.0
+            J[:, p, 0] = 0.0
             for l, t, s in inv["u"]:
-                J[:, p, l, 0, 0] += s * rows.prep.areas[:, t]
+                J[:, p, 0, l, 0] += s * rows.prep.areas[:, t]
             for k, s in inv["c"]:
                 l = self.asm.layout.z_com_pressure[k]
-                J[:, p, l, 0, :] += s * Tc[l][:, 0, :]
-        return J.transpose(0, 1, 3, 2, 4).reshape(R, n_s * N1, n_s * N1)
+                J[:, p, 0, l, :] += s * T_of[("c", l, None)][:, 0, :]
+        return J.reshape(R, n_s * N1, n_s * N1)
 
     # ---------------------------------------------------------------- matrix-free Newton system
     def matvec(self, rows: _Rows, lin: dict, H: int, M: int, dZ: np.ndarray) -> np.ndarray:

@@ -1,63 +1,86 @@
-"""The refinement ladder of HB: per-row bookkeeping of ``(H, M)`` until ``K`` settles (:class:`_Ladder`)."""
+"""The refinement ladder of HB: per-row bookkeeping of ``(H, M)`` until ``K`` settles (:class:`_Ladder`).
+
+A row starts with a Newton solve at ``(H0, M0)`` from the linear response,
+then moves up: its first refinement doubles ``H`` and ``M`` together (a
+change of ``K`` below ``k_tol`` resolves both at once, which is the common
+case: two levels per row), later ones refine ``M`` or ``H`` alone where
+``K`` still moves (:func:`_next_refinement`). Each finer level starts from
+the coarser solution embedded there, so Newton takes about two iterations
+there. All bookkeeping is done on whole groups of rows with array
+operations.
+"""
 from __future__ import annotations
 
 import time
 
 import numpy as np
 
-from .fourier import _pad, _resample
 from ..base import Reason, SteadyState
+from .fourier import _pad, _resample
 from .settings import HBSettings, HBStart
 
 #: instants per harmonic from which the harmonic check is made even if M has not settled
 _H_CHECK_RATIO = 16
 
+#: refinements: none yet, instants, harmonics, both (the first one of a row), and done
+NONE, REFINE_M, REFINE_H, REFINE_BOTH, DONE = 0, 1, 2, 3, -1
 
-def _next_level(mres: bool, hres: bool, H: int, M: int) -> str:
-    """Next refinement: ``"M"`` (double the instants), ``"H"`` (double H) or ``"done"``.
 
-    ``mres``/``hres``: whether the last refinement of M / of H changed ``K``
-    by less than ``k_tol``. Instants are doubled first (the quadrature error
-    of sharp element laws dominates); the harmonic check is made once M has
-    settled or is large enough (``M >= 32 H``) for the harmonic change not to
-    be masked by aliasing; the row is done when both have settled.
+def _next_refinement(refined, mres, hres, H, M) -> np.ndarray:
+    """Next refinement per row: ``REFINE_BOTH``, ``REFINE_M``, ``REFINE_H`` or ``DONE``.
+
+    The first refinement of a row doubles ``H`` and ``M`` together: a change
+    of ``K`` below ``k_tol`` resolves both at once. After a change above it,
+    instants are doubled first (the quadrature error of sharp element laws
+    dominates) and the harmonic check is made once ``M`` has settled or is
+    large enough (``M >= 16 H``) for the harmonic change not to be masked by
+    aliasing; the row is done when both have settled.
     """
-    if not mres and (hres or M < _H_CHECK_RATIO * H):
-        return "M"
-    if not hres:
-        return "H"
-    return "done"
+    refined, mres, hres = (np.asarray(a, dtype=bool) for a in (refined, mres, hres))
+    out = np.full(refined.shape, DONE)
+    out[~hres] = REFINE_H
+    out[~mres & (hres | (np.asarray(M) < _H_CHECK_RATIO * np.asarray(H)))] = REFINE_M
+    out[~refined] = REFINE_BOTH
+    return out
+
+
+def _refined_level(kind, H, M, spm: int):
+    """``(H2, M2)`` after refinement ``kind`` from ``(H, M)`` (harmonics keep ``M >= spm H``, ``M >= 2H + 2``)."""
+    kind, H, M = np.asarray(kind), np.asarray(H), np.asarray(M)
+    H2 = np.where(kind == REFINE_M, H, 2 * H)
+    M2 = np.where(kind == REFINE_H, M, 2 * M)
+    low = M2 < np.maximum(spm * H2, 2 * H2 + 2)
+    while np.any(low):
+        M2 = np.where(low, 2 * M2, M2)
+        low = M2 < np.maximum(spm * H2, 2 * H2 + 2)
+    return H2, M2
 
 
 class _Ladder:
     """Where every row of a batch stands on the refinement ladder, and what it has found so far.
 
-    Rows start at ``(H0, M0)`` from the linear start ``Z0``, ``Y0`` (warm
-    rows at the ``(H, M)`` of their :class:`HBStart`). After each Newton run
-    at a level, :meth:`record` either finishes the row (converged, failed or
-    not resolved within ``max_harmonics``/``max_samples``) or moves it to the
-    next level (:func:`_next_level`) with its solution embedded there.
-
     Attributes
     ----------
     Z, Y : list of ndarray
-        Per row, the state to start the next Newton run from (the solution
-        of the last level, refined to the next one).
+        Per row, the state to start the next Newton run from.
     lvH, lvM : int ndarray (B,)
-        The level ``(H, M)`` of the next Newton run.
+        The level ``(H, M)`` of the next run.
     warm : bool ndarray (B,)
         Rows running from their given state (cleared when a row falls back
         to a cold solve).
     finished : bool ndarray (B,)
     final : dict
         Row -> ``(Z, Y)`` of the rows that converged.
+    diagnosed : list
+        ``(rows, signals)`` of the rows that converged, ``signals`` the
+        element signals of their final instants (element -> name -> (n, M)).
     K_out, K_last, conv, Hused, Mused, resid, reason, ratio, kchange, iters, pmin
         The reported values (see :class:`~bushframe.solvers.base.SteadyState` and the diagnostics of
         :class:`~bushframe.solvers.hb.HarmonicBalanceSolver`); ``code`` the :class:`Reason` per row.
-    first, mres, hres, kind, dk_of
-        Ladder state: no ``K`` to compare with yet; the last change of ``K``
-        under M / H below ``k_tol``; which of ``"M"``/``"H"`` was refined
-        last; the last relative change of ``K`` under each.
+    refined, kind, mres, hres, dk_M, dk_H
+        Ladder state: a refinement was made; the refinement that led to the
+        current level; the last change of ``K`` under M / H below ``k_tol``;
+        the last relative changes of ``K`` under each.
     """
 
     def __init__(self, settings: HBSettings, B: int, first_level, last_level, Z0, Y0, start: HBStart | None,
@@ -86,14 +109,16 @@ class _Ladder:
         self.iters = np.zeros(B, dtype=int)
         self.pmin = np.full(B, np.nan)
         self.final: dict[int, tuple] = {}
+        self.diagnosed: list = []
 
         self.lvH = np.full(B, H0)
         self.lvM = np.full(B, M0)
-        self.first = np.ones(B, dtype=bool)
+        self.refined = np.zeros(B, dtype=bool)
+        self.kind = np.full(B, NONE)
         self.mres = np.zeros(B, dtype=bool)
         self.hres = np.zeros(B, dtype=bool)
-        self.kind = np.array([""] * B, dtype=object)
-        self.dk_of = {"H": np.full(B, np.nan), "M": np.full(B, np.nan)}
+        self.dk_M = np.full(B, np.nan)
+        self.dk_H = np.full(B, np.nan)
         self.finished = np.zeros(B, dtype=bool)
         # warm-started rows: Newton from the given state at the given (H, M)
         self.warm = np.zeros(B, dtype=bool)
@@ -114,91 +139,151 @@ class _Ladder:
         """The rows of ``pend`` that are now at level ``(H, M)`` with the given warm flag."""
         return pend[(self.lvH[pend] == H) & (self.lvM[pend] == M) & (self.warm[pend] == warm)]
 
+    def tolerance(self, group: np.ndarray) -> float:
+        """Newton tolerance of a solve of the rows ``group``: looser for cold rows at their first level.
+
+        A solve that a refinement follows for certain only has to give ``K``
+        well below ``k_tol`` (the next level's Newton iteration starts from it
+        and converges to ``newton_tol``): ``min(sqrt(newton_tol), k_tol / 100)``.
+        """
+        st = self.settings
+        if np.any(self.warm[group]) or np.any(self.refined[group]):
+            return float(st.newton_tol)
+        return max(float(st.newton_tol), min(float(np.sqrt(st.newton_tol)), 0.01 * float(st.k_tol)))
+
+    def states(self, group: np.ndarray):
+        """The start states ``Z`` (n, n_s, 2H+1) and ``Y`` (n, M, m) of the rows ``group`` (one level)."""
+        return np.stack([self.Z[b] for b in group]), np.stack([self.Y[b] for b in group])
+
     # ---------------------------------------------------------------- after a Newton run
-    def record(self, b: int, H: int, M: int, ok, residual, why: str, K, ratio, pmin, Z, Y) -> None:
-        """Outcome of row ``b``'s Newton run at ``(H, M)``: finish it, fall back to cold, or move it up."""
-        self.Hused[b], self.Mused[b], self.resid[b] = H, M, residual
-        if not ok:
-            if self.warm[b] and self.fallback:
-                self._restart_cold(b)
-                return
-            self._fail(b, why)
+    def after_solve(self, group, H: int, M: int, ok, residual, why, K, ratio, pmin, Z, Y, signals) -> None:
+        """Outcome of a Newton solve at ``(H, M)`` of the rows ``group``: finish, fall back or move up."""
+        self.Hused[group], self.Mused[group], self.resid[group] = H, M, residual
+        bad = np.flatnonzero(~ok)
+        if len(bad):
+            rb = group[bad]
+            back = self.warm[rb] & self.fallback
+            self._restart_cold(rb[back])
+            self._fail(rb[~back], why[bad][~back])
+        good = np.flatnonzero(ok)
+        if not len(good):
             return
-        self.Z[b], self.Y[b] = Z, Y
-        self.ratio[b], self.pmin[b] = ratio, pmin
-        if self.warm[b] and not self.refine:
-            # no ladder: K of the given discretisation
-            self.K_last[b] = self.K_out[b] = K
-            self.conv[b] = self.finished[b] = True
-            self.final[b] = (Z.copy(), Y.copy())
-            return
-        self._climb(b, H, M, K, Z, Y)
+        rows = group[good]
+        self._store(rows, Z[good], Y[good])
+        self.ratio[rows], self.pmin[rows] = ratio[good], pmin[good]
+        stop = self.warm[rows] & (not self.refine)      # no ladder: K of the given discretisation
+        if np.any(stop):
+            self._finish(rows[stop], K[good][stop], good[stop], signals)
+        go = ~stop
+        if np.any(go):
+            self._climb(rows[go], good[go], H, M, K[good][go], signals)
 
-    def _restart_cold(self, b: int) -> None:
-        """The warm start did not hold: solve row ``b`` cold, with the full ladder."""
-        self.warm[b] = False
-        self.lvH[b], self.lvM[b], self.Z[b], self.Y[b] = self.H0, self.M0, self.Z0[b], self.Y0[b]
-        self.first[b], self.mres[b], self.hres[b], self.kind[b] = True, False, False, ""
-        self.K_last[b], self.kchange[b] = np.nan, np.nan
-        self.dk_of["H"][b] = self.dk_of["M"][b] = np.nan
+    # ---------------------------------------------------------------- helpers
+    def _store(self, rows, Z, Y) -> None:
+        for q, b in enumerate(rows):
+            self.Z[b], self.Y[b] = Z[q], Y[q]
 
-    def _fail(self, b: int, why: str) -> None:
-        """Row ``b`` is finished, not converged, for the reason ``why`` of Newton."""
-        self.reason[b] = why or "Newton failed"
-        self.code[b] = Reason.SINGULAR if "singular" in self.reason[b] else Reason.NOT_CONVERGED
-        if self.warm[b]:
-            self.reason[b] = f"warm start: {self.reason[b]}"
-        self.finished[b] = True
-
-    def _climb(self, b: int, H: int, M: int, K, Z, Y) -> None:
-        """Compare ``K`` with the last level's; finish row ``b`` or move it to the next level."""
-        k_tol = self.settings.k_tol
-        dk = np.abs(K - self.K_last[b]) / max(abs(K), 1e-300)
-        self.K_last[b] = K
-        if not self.first[b]:
-            self.kchange[b] = dk
-            if self.kind[b] == "M":
-                self.mres[b] = dk < k_tol
-                self.dk_of["M"][b] = dk
+    def _changed(self, rows, dk) -> None:
+        """Record the change ``dk`` of K under the refinement that led to the rows' level."""
+        self.kchange[rows] = dk
+        settled = dk < self.settings.k_tol
+        kind = self.kind[rows]
+        for sel, flags, last in ((kind == REFINE_M, (self.mres,), self.dk_M),
+                                 (kind == REFINE_H, (self.hres,), self.dk_H),
+                                 (kind == REFINE_BOTH, (self.mres, self.hres), None)):
+            r = rows[sel]
+            for f in flags:
+                f[r] = settled[sel]
+            if last is not None:
+                last[r] = dk[sel]
             else:
-                self.hres[b] = dk < k_tol
-                self.dk_of["H"][b] = dk
-        self.first[b] = False
-        nxt = _next_level(self.mres[b], self.hres[b], H, M)
-        if nxt == "done":
-            self.K_out[b], self.conv[b], self.finished[b] = K, True, True
-            self.final[b] = (Z.copy(), Y.copy())
-            return
-        H2, M2 = self._refined(nxt, H, M)
-        if H2 > self.Hmax or M2 > self.Mmax:
-            self.reason[b] = self._unresolved(b, nxt, H, M, H2)
+                self.dk_M[r] = self.dk_H[r] = dk[sel]
+
+    def _climb(self, rows, pos, H: int, M: int, K, signals) -> None:
+        """After a converged solve: compare ``K`` with the last level's, then finish or move up."""
+        cmp_ = self.refined[rows]
+        if np.any(cmp_):
+            r = rows[cmp_]
+            dk = np.abs(K[cmp_] - self.K_last[r]) / np.maximum(np.abs(K[cmp_]), 1e-300)
+            self._changed(r, dk)
+        self.K_last[rows] = K
+        self._advance(rows, pos, K, signals)
+
+    def _advance(self, rows, pos, K, signals) -> None:
+        """Finish the rows whose ``K`` has settled in both directions, move the others up."""
+        nxt = _next_refinement(self.refined[rows], self.mres[rows], self.hres[rows], self.lvH[rows], self.lvM[rows])
+        done = nxt == DONE
+        if np.any(done):
+            self._finish(rows[done], K[done], pos[done], signals)
+        if np.any(~done):
+            self._move(rows[~done], nxt[~done])
+
+    def _move(self, rows, kind) -> None:
+        """Rows to their next level, their solutions embedded there; beyond the limits: unresolved."""
+        H, M = self.lvH[rows], self.lvM[rows]
+        H2, M2 = _refined_level(kind, H, M, int(self.settings.samples_per_harmonic))
+        over = (H2 > self.Hmax) | (M2 > self.Mmax)
+        for q in np.flatnonzero(over):
+            b = rows[q]
+            self.reason[b] = self._unresolved(b, kind[q], H[q], M[q], H2[q])
             self.code[b] = Reason.NOT_RESOLVED
             self.finished[b] = True
+        keep = ~over
+        rows, kind, H, M, H2, M2 = rows[keep], kind[keep], H[keep], M[keep], H2[keep], M2[keep]
+        if not len(rows):
             return
-        self.kind[b] = nxt
-        self.lvH[b], self.lvM[b] = H2, M2
-        self.Z[b] = _pad(Z, H2)
-        self.Y[b] = _resample(Y[None], M2)[0]
+        self.kind[rows] = kind
+        self.lvH[rows], self.lvM[rows] = H2, M2
+        self.refined[rows] = True
+        for key in set(zip(H.tolist(), M.tolist(), H2.tolist(), M2.tolist())):
+            sel = rows[(H == key[0]) & (M == key[1]) & (H2 == key[2]) & (M2 == key[3])]
+            Z = _pad(np.stack([self.Z[b] for b in sel]), key[2])
+            Y = _resample(np.stack([self.Y[b] for b in sel]), key[3])
+            self._store(sel, Z, Y)
 
-    def _refined(self, nxt: str, H: int, M: int):
-        """The level after ``(H, M)`` when refining ``nxt`` (``"H"``: keep ``M >= samples_per_harmonic * H``)."""
-        if nxt == "H":
-            H2, M2 = 2 * H, M
-            while M2 < max(int(self.settings.samples_per_harmonic) * H2, 2 * H2 + 2):
-                M2 *= 2
-        else:
-            H2, M2 = H, 2 * M
-        return H2, M2
+    def _finish(self, rows, K, pos, signals) -> None:
+        """The rows converged with ``K``; their element signals are at positions ``pos`` of ``signals``."""
+        self.K_out[rows], self.conv[rows], self.finished[rows] = K, True, True
+        for b in rows:
+            self.final[b] = (self.Z[b].copy(), self.Y[b].copy())
+        if signals:
+            self.diagnosed.append((np.asarray(rows), {i: {k: v[pos] for k, v in s.items()}
+                                                     for i, s in signals.items()}))
 
-    def _unresolved(self, b: int, nxt: str, H: int, M: int, H2: int) -> str:
-        """Why row ``b`` stops unresolved: the refinement ``nxt`` beyond ``(H, M)`` would exceed a limit."""
-        dk_of, Hmax, Mmax = self.dk_of, self.Hmax, self.Mmax
-        if nxt == "H":
-            what = (f"harmonics: K changed by {dk_of['H'][b]:.2g} (relative) between H = {H // 2} and "
-                    f"{H}" if np.isfinite(dk_of["H"][b]) else "harmonics: no check possible")
+    def _restart_cold(self, rows) -> None:
+        """The warm start did not hold: solve the rows cold, with the full ladder."""
+        if not len(rows):
+            return
+        self.warm[rows] = False
+        self.lvH[rows], self.lvM[rows] = self.H0, self.M0
+        self.refined[rows] = False
+        self.mres[rows] = self.hres[rows] = False
+        self.kind[rows] = NONE
+        self.K_last[rows] = self.kchange[rows] = np.nan
+        self.dk_M[rows] = self.dk_H[rows] = np.nan
+        for b in rows:
+            self.Z[b], self.Y[b] = self.Z0[b], self.Y0[b]
+
+    def _fail(self, rows, why) -> None:
+        """The rows are finished, not converged, for the reasons ``why`` of Newton."""
+        for b, w in zip(rows, why):
+            text = w or "Newton failed"
+            self.code[b] = Reason.SINGULAR if "singular" in text else Reason.NOT_CONVERGED
+            self.reason[b] = f"warm start: {text}" if self.warm[b] else text
+            self.finished[b] = True
+
+    def _unresolved(self, b: int, kind: int, H: int, M: int, H2: int) -> str:
+        """Why row ``b`` stops unresolved: the refinement ``kind`` beyond ``(H, M)`` would exceed a limit."""
+        Hmax = self.Hmax
+        if kind == REFINE_M:
+            what = f"instants: K changed by {self.dk_M[b]:.2g} (relative) between M = {M // 2} and {M}"
+        elif kind == REFINE_BOTH:
+            what = "harmonics and instants: no check possible"
+        elif np.isfinite(self.dk_H[b]):
+            what = f"harmonics: K changed by {self.dk_H[b]:.2g} (relative) between H = {H // 2} and {H}"
         else:
-            what = f"instants: K changed by {dk_of['M'][b]:.2g} (relative) between M = {M // 2} and {M}"
-        lim = f"max_harmonics = {Hmax}" if H2 > Hmax else f"max_samples = {Mmax}"
+            what = "harmonics: no check possible"
+        lim = f"max_harmonics = {Hmax}" if H2 > Hmax else f"max_samples = {self.Mmax}"
         return f"K not resolved to k_tol = {self.settings.k_tol:g} within {lim} ({what})"
 
     # ---------------------------------------------------------------- results

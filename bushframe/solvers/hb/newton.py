@@ -16,11 +16,29 @@ def _floor_scale(a: np.ndarray, rest: np.ndarray) -> np.ndarray:
     return np.maximum(a, floor)
 
 
+def _put_signals(out: dict, sig: dict, rows, pos, n: int) -> None:
+    """``out[i][name][rows] = sig[i][name][pos]``, creating NaN arrays (n, M) in ``out`` as needed."""
+    for i, s in sig.items():
+        dst = out.setdefault(i, {})
+        for name, v in s.items():
+            v = np.asarray(v)
+            if name not in dst:
+                dst[name] = np.full((n,) + v.shape[1:], np.nan)
+            dst[name][rows] = v[pos]
+
+
 def _error_estimate(step, lam, prev):
-    """Error estimate of full Newton steps from the contraction ``step / prev`` (inf where not estimable)."""
+    """Error estimate after full Newton steps from the contraction ``theta = step / prev`` (inf where not estimable).
+
+    Linear contraction leaves ``step theta / (1 - theta)``; once ``theta < 0.1``
+    the iteration is in Newton's quadratic regime (exact Jacobians), where the
+    next step is about ``theta`` times this one relative to the last
+    contraction, ``step theta^2 / (1 - theta)``.
+    """
     with np.errstate(invalid="ignore", divide="ignore"):
         theta = np.where((lam == 1.0) & np.isfinite(prev) & (prev > 0), step / prev, np.inf)
-        est = np.where(theta < 0.5, step * theta / (1.0 - theta), np.inf)
+        rate = np.where(theta < 0.1, theta * theta, theta)
+        est = np.where(theta < 0.5, step * rate / (1.0 - theta), np.inf)
     return est
 
 
@@ -29,27 +47,35 @@ class _Newton:
 
     # ---------------------------------------------------------------- Newton
     def step(self, rows: _Rows, ev: dict, H: int, M: int):
-        """Newton update (dZ, dY) and a finiteness flag per row."""
+        """Newton update (dZ, dY) and a finiteness flag per row.
+
+        The state update solves ``J dZ = -Reff`` (dense LU, or GMRES above
+        ``dense_max``); the unknowns follow from the eliminated partials,
+        ``dY = -(G_r + G_z dz + G_d dd)`` at every instant. A row whose
+        system is not finite gets a non-finite update and ``good`` False.
+        """
         structure = self.structure
         R = rows.R
         N = structure.n_s * (2 * H + 1)
-        Gt = ev["Gt"]                                            # (m, q, R*M)
         good = np.all(np.isfinite(ev["Reff"].reshape(R, -1)), axis=1)
-        if structure.m:
-            good &= np.all(np.isfinite(Gt.reshape(structure.m, Gt.shape[1], R, M)), axis=(0, 1, 3))
         if N and "J" in ev:
+            rhs = -ev["Reff"].reshape(R, N, 1)
             J = ev["J"]
-            good &= np.all(np.isfinite(J), axis=(1, 2))
-            J = np.where(good[:, None, None], J, np.eye(N))
-            rhs = np.where(good[:, None], -ev["Reff"].reshape(R, N), 0.0)
-            dZ = _solve_small(J, rhs[..., None])[..., 0].reshape(R, structure.n_s, 2 * H + 1)
+            if not np.all(good):
+                J, rhs = J.copy(), rhs.copy()
+                J[~good] = np.eye(N)
+                rhs[~good] = 0.0
+            dZ = _solve_small(J, rhs)[..., 0].reshape(R, structure.n_s, 2 * H + 1)
         elif N:
             good &= (np.all(np.isfinite(ev["hz"]), axis=(1, 2, 3)) & np.all(np.isfinite(ev["hd"]), axis=(1, 2, 3))
                      & np.all(np.isfinite(ev["gp"]), axis=(1, 2)))
             dZ = self.krylov_step(rows, ev, H, M, good)
         else:
             dZ = np.zeros((R, 0, 2 * H + 1))
-        if structure.m:
+        if structure.m and "_G" in ev:
+            dY = self._unknowns_update(rows, ev["_G"], dZ, H, M)
+        elif structure.m:
+            Gt = ev["Gt"]                                            # (m, q, R*M)
             corr = Gt[:, 0, :].copy()                                # (m, R*M)
             if structure.n_s:
                 dz = _synth(dZ, M).transpose(1, 0, 2).reshape(structure.n_s, -1)
@@ -60,14 +86,49 @@ class _Newton:
                     len(structure.fe), -1)
                 for j in range(len(structure.fe)):
                     corr += Gt[:, 1 + structure.n_s + j, :] * dd[j]
-            dY = -corr.T.reshape(R, M, structure.m)
+            dY = -corr.reshape(structure.m, R, M).transpose(1, 2, 0)
         else:
             dY = np.zeros((R, M, 0))
         good &= np.all(np.isfinite(dZ), axis=(1, 2)) & np.all(np.isfinite(dY), axis=(1, 2))
         return dZ, dY, good
 
-    def newton(self, rows: _Rows, Z: np.ndarray, Y: np.ndarray, H: int, maxit: int):
+    def _unknowns_update(self, rows: _Rows, G: dict, dZ: np.ndarray, H: int, M: int) -> np.ndarray:
+        """``dY = -(G_r + G_z dz + G_d dd)`` (R, M, m) from the sparse eliminated partials ``G``."""
+        structure = self.structure
+        n_s, m, R = structure.n_s, structure.m, rows.R
+        cols = {0: 1.0}
+        if n_s:
+            dz = _synth(dZ, M)                                       # (R, n_s, M)
+            cols.update({1 + l: dz[:, l] for l in range(n_s)})
+        if len(structure.fe):
+            dd = self.frac_inputs(rows, dZ, H, M, sel=structure.fe, with_x=False)
+            cols.update({1 + n_s + j: dd[:, j] for j in range(len(structure.fe))})
+        dY = np.zeros((m, R, M))
+        for (i, j), v in G.items():
+            if j == 0:
+                dY[i] -= v
+            else:
+                dY[i] -= v * cols[j]
+        return np.ascontiguousarray(dY.transpose(1, 2, 0))
+
+    def newton(self, rows: _Rows, Z: np.ndarray, Y: np.ndarray, H: int, maxit: int, signals: dict | None = None,
+               tol: float | None = None):
         """Damped Newton on ``(Z, y_j)`` for all rows.
+
+        Parameters
+        ----------
+        rows : _Rows
+        Z, Y : ndarray (R, n_s, 2H+1), (R, M, m)
+            Start.
+        H, maxit : int
+            Harmonics and the iteration limit.
+        signals : dict, optional
+            Filled with the element signals of the converged rows at their
+            final instants (element -> name -> (R, M), NaN elsewhere), from
+            the evaluation that accepted the last step.
+        tol : float, optional
+            Tolerance on the estimated error of the unknowns (default
+            ``settings.newton_tol``).
 
         Returns
         -------
@@ -80,7 +141,7 @@ class _Newton:
         pmin : (R,) lowest node pressure [Pa]
         """
         R, M = rows.R, Y.shape[1]
-        tol = self.settings.newton_tol
+        tol = self.settings.newton_tol if tol is None else float(tol)
         Z, Y = Z.copy(), Y.copy()
         ok = np.zeros(R, dtype=bool)
         its = np.zeros(R, dtype=int)
@@ -91,6 +152,7 @@ class _Newton:
         prev = np.full(R, np.inf)
         active = np.arange(R)
         sub = rows
+        capture = signals is not None and bool(self.diagnosed)
         self.update_scales(rows, Z, Y)
         ev = self.evaluate(sub, Z, Y, H, jac=True)
         for _ in range(maxit):
@@ -103,7 +165,7 @@ class _Newton:
             # trial at the full step: rows about to converge need no Jacobian there
             small = good & (step * step * 1e3 < tol)
             big = np.flatnonzero(good & ~small)
-            phi_t, FT_t, pm_t, evj = self._trial(sub, Za, Ya, dZ, dY, H, M, small, big)
+            phi_t, FT_t, pm_t, evj, sig_t = self._trial(sub, Za, Ya, dZ, dY, H, M, small, big, capture)
             acc = good & ((phi_t <= (1.0 - 1e-4) * phi0) | (step < 10 * tol) | (phi_t < 1e-28))
             lam, phi_new = self._step_lengths(sub, Za, Ya, dZ, dY, H, phi0, phi_t, good, acc)
             Z[active] = Za + lam[:, None, None] * dZ
@@ -119,6 +181,8 @@ class _Newton:
             ok[active[fin]] = True
             FT[active[fin]] = FT_t[fin]
             pmin[active[fin]] = pm_t[fin]
+            if capture and len(fin):
+                _put_signals(signals, sig_t, active[fin], fin, R)
             keep = np.flatnonzero(~done & good)
             if not len(keep):
                 active = active[keep]
@@ -142,27 +206,31 @@ class _Newton:
         dY = np.where(good[:, None, None], dY, 0.0)
         return step, dZ, dY
 
-    def _trial(self, rows: _Rows, Z, Y, dZ, dY, H: int, M: int, small, big):
+    def _trial(self, rows: _Rows, Z, Y, dZ, dY, H: int, M: int, small, big, capture: bool = False):
         """Merit, ``F_T`` and lowest pressure at the full step; the evaluation with the Jacobian of rows ``big``.
 
         Rows ``small`` (about to converge) are evaluated without the
         Jacobian, rows ``big`` with it (returned for reuse at the next
         iterate, None if there are none); the others get an infinite merit.
+        With ``capture`` also the element signals there (element -> name -> (n, M)).
         """
         n = rows.R
         phi_t = np.full(n, np.inf)
         FT_t = np.full((n, M), np.nan)
         pm_t = np.full(n, np.nan)
         evj = None
+        sig = {} if capture else None
         for sel, jj in ((np.flatnonzero(small), False), (big, True)):
             if not len(sel):
                 continue
             sr = rows if len(sel) == n else rows.take(sel)
             e = self.evaluate(sr, Z[sel] + dZ[sel], Y[sel] + dY[sel], H, jac=jj)
             phi_t[sel], FT_t[sel], pm_t[sel] = e["phi"], e["FT"], e["Pmin"]
+            if capture:
+                _put_signals(sig, self.element_signals(e), sel, slice(None), n)
             if jj:
                 evj = e
-        return phi_t, FT_t, pm_t, evj
+        return phi_t, FT_t, pm_t, evj, sig
 
     def _step_lengths(self, rows: _Rows, Z, Y, dZ, dY, H: int, phi0, phi_t, good, acc):
         """Step length and merit per row: 1 where the full step is accepted, backtracking where it is not."""

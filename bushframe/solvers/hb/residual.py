@@ -12,7 +12,7 @@ import numpy as np
 from ...assembler import Prepared
 from .fourier import _analyse, _ddt, _frac_apply, _frac_coeffs, _synth
 from .linalg import _solve_small
-from .structure import _Rows
+from .structure import _Evaluation, _Rows
 
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(6)
 
@@ -28,23 +28,26 @@ def _fd_vec(fun, x):
 
 
 class _Residual:
-    """Evaluation of the HB equations; needs ``asm``, ``structure``, ``settings`` and ``tri`` of :class:`_HB`."""
+    """Evaluation of the HB equations; needs ``asm``, ``structure``, ``settings``, ``tri`` and ``kernel`` of
+    :class:`_HB`."""
 
     # ---------------------------------------------------------------- instants
     def excitation(self, rows: _Rows, M: int):
-        """``x`` [m] and ``xdot`` [m/s] at the M instants, (R, M) each."""
-        th = 2 * np.pi * np.arange(M) / M
-        half = 0.5 * rows.amp[:, None]
-        return half * np.sin(th), half * rows.omega[:, None] * np.cos(th)
+        """``x`` [m] and ``xdot`` [m/s] at the M instants, (R, M) each (cached per rows and M: do not write)."""
+        def make():
+            th = 2 * np.pi * np.arange(M) / M
+            half = 0.5 * rows.amp[:, None]
+            return half * np.sin(th), half * rows.omega[:, None] * np.cos(th)
+        return rows.memo(("x", M), make)
 
     def frac_inputs(self, rows: _Rows, Z: np.ndarray, H: int, M: int, sel=None, with_x: bool = True):
         """Samples (R, n, M) of ``D^alpha u`` of fractional elements ``sel`` (default all)."""
         structure = self.structure
         sel = np.arange(structure.nf) if sel is None else np.asarray(sel, dtype=int)
-        U = np.einsum("fl,rln->rfn", structure.Cf[sel], Z)
+        U = np.matmul(structure.Cf[sel], Z)                   # (R, n, 2H+1)
         if with_x:
             U[:, :, H + 1] += structure.cxf[sel][None, :] * (0.5 * rows.amp[:, None])
-        mc, ms = _frac_coeffs(rows.omega, rows.alpha[:, sel], H)
+        mc, ms = rows.memo(("frac", H, tuple(sel.tolist())), lambda: _frac_coeffs(rows.omega, rows.alpha[:, sel], H))
         return _synth(_frac_apply(U, mc, ms), M)
 
     def compliance_volume(self, P: Prepared, k: int, s: np.ndarray, s0: np.ndarray):
@@ -68,20 +71,78 @@ class _Residual:
             d = {i: dsm[:, f, :].reshape(-1) for f, i in enumerate(structure.frac)}
         return d
 
-    def evaluate(self, rows: _Rows, Z: np.ndarray, Y: np.ndarray, H: int, jac: bool, full: bool = False) -> dict:
+    def evaluate(self, rows: _Rows, Z: np.ndarray, Y: np.ndarray, H: int, jac: bool, full: bool = False,
+                 jacobian: bool = True) -> dict:
         """Residuals, merit and (with ``jac``) the Newton system at the M instants.
 
         Returns a dict: ``Rs`` (R, n_s, N1) state residual with the invariants
         in place, ``r`` (R, M, m) algebraic residual, ``FT`` (R, M) [N],
         ``Pmin`` (R,) lowest node pressure [Pa], ``phi`` (R,) merit and, with
-        ``jac``, ``Reff`` (state residual after the elimination of y), ``J``
-        (R, n_s N1, n_s N1) and ``G`` (R*M, m, 1 + n_s + nfe) =
-        ``r_y^-1 [r, r_z, r_d]``.
+        ``jac``, ``Reff`` (state residual after the elimination of y), ``Gt``
+        (m, 1 + n_s + nfe, R*M) = ``r_y^-1 [r, r_z, r_d]`` (instants last) and
+        ``J`` (R, n_s N1, n_s N1) or, above ``dense_max`` unknowns, the
+        eliminated partials ``hz`` (R, n_s, n_s, M), ``hd`` (R, n_s, nfe, M)
+        and ``gp`` (R, M, n_s) for the matrix-free solve. With ``full`` also
+        ``F`` (R*M, n_mech) element forces, ``P`` (R*M, n_hyd) node pressures
+        and ``z`` (R*M, n_s) states. Always ``signals``: the instants-last
+        arrays ``z`` (n_s, R, M), ``y`` (m, R, M), ``x``, ``xdot`` (R, M) and
+        ``F`` (n_mech, R, M) the element diagnostics read
+        (:meth:`element_signals`). With ``jac`` and ``jacobian=False`` the
+        elimination (``Reff``, ``Gt``) is made but the state Jacobian is not
+        formed (a chord step reuses an earlier one).
         """
+        if self.kernel is not None:
+            return self._evaluate_kernel(rows, Z, Y, H, jac, full, jacobian)
+        return self._evaluate_generic(rows, Z, Y, H, jac, full, jacobian)
+
+    def _evaluate_kernel(self, rows: _Rows, Z, Y, H: int, jac: bool, full: bool, jacobian: bool = True) -> dict:
+        """:meth:`evaluate` by the instants-last :class:`~bushframe.solvers.hb.kernel._Kernel`."""
+        kernel, structure = self.kernel, self.structure
+        R, M = rows.R, Y.shape[1]
+        n_s = structure.n_s
+        ins = kernel.instants(rows, Z, Y, H)
+        omega = rows.omega
+        gt = ins["g"].transpose(1, 0, 2)
+        Rg = _ddt(_analyse(gt, H), omega)
+        Phi = self.invariant_values(rows, ins["zt"], gt, ins["x"])
+        Rs = Rg - _analyse(ins["h"].transpose(1, 0, 2), H)
+        self.put_invariants(Rs, Phi)
+        P = ins["P"]
+        out = {"Rs": Rs, "r": ins["r"].transpose(1, 2, 0), "FT": ins["FT"],
+               "Pmin": P[1:].min(axis=(0, 2)) if P.shape[0] > 1 else np.full(R, np.nan), "signals": ins}
+        if full:
+            out.update(F=ins["F"].transpose(1, 2, 0).reshape(R * M, -1), P=P.transpose(1, 2, 0).reshape(R * M, -1),
+                       z=ins["z"].transpose(1, 2, 0).reshape(R * M, n_s))
+        if not (jac or rows.rscale is None):
+            out["phi"] = self.merit(rows, out)
+            return out
+        G, hz, hd, h_lin, Jm, rzm = kernel.eliminate(rows, ins)
+        if rows.rscale is None:
+            rows.rscale = self._scale_from(rows, Jm, rzm)
+        out["phi"] = self.merit(rows, out)
+        if not jac:
+            return out
+        Reff = Rg - _analyse(h_lin.transpose(1, 0, 2), H)
+        self.put_invariants(Reff, Phi)
+        nfe = len(structure.fe)
+        out = _Evaluation(out, Reff=Reff, _G=G, _shape=(structure.m, 1 + n_s + nfe, R, M), _hz=hz, _hd=hd,
+                          _partial_shape=(n_s, nfe, R, M))
+        gp = ins["gp"].transpose(1, 2, 0)
+        if not jacobian:
+            return out
+        if n_s * (2 * H + 1) <= self.settings.dense_max:
+            com = {int(l): ins["gp"][l] for l in np.flatnonzero(structure.is_com)}
+            out["J"] = self.assemble_jacobian(rows, H, hz, hd, com)
+        else:
+            out["gp"] = gp
+            out["hz"], out["hd"]                       # built now: the matrix-free solve reads them
+        return out
+
+    def _evaluate_generic(self, rows: _Rows, Z, Y, H: int, jac: bool, full: bool, jacobian: bool = True) -> dict:
+        """:meth:`evaluate` through the assembler (internal element states, no block plan)."""
         asm, structure = self.asm, self.structure
         R, M = rows.R, Y.shape[1]
-        fast = self.tri is not None and not structure.zint
-        P = rows.flat(M, k0=not fast)
+        P = rows.flat(M)
         n_s, m = structure.n_s, structure.m
         RM = R * M
         zt = _synth(Z, M)                                     # (R, n_s, M)
@@ -92,7 +153,7 @@ class _Residual:
         y = Y.reshape(RM, m)
         instant = asm.frozen(P, z, x, xdot, d)
         need_jac = jac or rows.rscale is None
-        r, Jy, F, Rm = asm.evaluate(P, instant, y, jac=need_jac and not fast)
+        r, Jy, F, Rm = asm.evaluate(P, instant, y, jac=need_jac)
         Pn = np.zeros((RM, asm.layout.n_hyd_nodes))
         Pn[:, 1:] = y[:, asm.layout.y_pressure]
         h, g, gp, vrel, dq_dp, dq_dq = self._rates(rows, P, instant, z, y, Pn, xdot, d, M, need_jac)
@@ -102,23 +163,25 @@ class _Residual:
         Rs = Rg - _analyse(h.reshape(R, M, n_s).transpose(0, 2, 1), H)
         self.put_invariants(Rs, Phi)
         out = {"Rs": Rs, "r": r.reshape(R, M, m), "FT": Rm[:, 1].reshape(R, M),
-               "Pmin": (Pn[:, 1:].reshape(R, -1).min(axis=1) if asm.layout.n_hyd_nodes > 1 else np.full(R, np.nan))}
+               "Pmin": (Pn[:, 1:].reshape(R, -1).min(axis=1) if asm.layout.n_hyd_nodes > 1 else np.full(R, np.nan)),
+               "signals": {"z": z.T.reshape(n_s, R, M), "y": y.T.reshape(m, R, M), "x": xs, "xdot": vs,
+                           "F": F.T.reshape(F.shape[1], R, M)}}
         if full:
             out.update(F=F, Rm=Rm, P=Pn, z=z)
         if not need_jac:
             out["phi"] = self.merit(rows, out)
             return out
-        # ---- partials at the instants (they set the residual scales of rows without any)
-        if fast:
-            partials = self._partials_fast(rows, P, instant, z, y, vrel, d, r, h, dq_dp, dq_dq, M)
-            if partials[0] is None:
-                partials = None
-        else:
-            partials = self._partials_generic(rows, P, instant, z, y, vrel, d, r, Jy, h, dq_dp, dq_dq, M, jac)
+        partials = self._partials_generic(rows, P, instant, z, y, vrel, d, r, Jy, h, dq_dp, dq_dq, M, jac)
         out["phi"] = self.merit(rows, out)
         if partials is None or not jac:
             return out
-        return self._newton_system(rows, out, Rg, Phi, partials, gp, H, M)
+        return self._newton_system(rows, out, Rg, Phi, partials, gp, H, M, jacobian)
+
+    def element_signals(self, ev: dict) -> dict:
+        """Signals (element -> name -> (R, M)) of the diagnosed elements at the instants of an evaluation."""
+        sig = ev["signals"]
+        lay = self.asm.layout
+        return {i: lay.signals(i, sig["z"], sig["y"], sig["x"], sig["xdot"], sig["F"]) for i in self.diagnosed}
 
     def _rates(self, rows: _Rows, P: Prepared, instant, z, y, Pn, xdot, d, M: int, need_jac: bool):
         """State rates ``h`` and conserved quantities ``g`` (with ``gp = dg/dz``) at the instants, (R*M, n_s) each.
@@ -157,10 +220,11 @@ class _Residual:
                                                              z[:, idx].T)).T
         return h, g, gp, vrel, dq_dp, dq_dq
 
-    def _newton_system(self, rows: _Rows, out: dict, Rg, Phi, partials, gp, H: int, M: int) -> dict:
+    def _newton_system(self, rows: _Rows, out: dict, Rg, Phi, partials, gp, H: int, M: int,
+                       jacobian: bool = True) -> dict:
         """Add the Newton system to the evaluation ``out``: ``Reff``, ``Gt`` and ``J`` (dense) or the partials.
 
-        ``partials`` is ``(G_t, hz_t, hd_t, h_lin)`` of :meth:`_partials_fast`;
+        ``partials`` is ``(G_t, hz_t, hd_t, h_lin)`` of :meth:`_partials_generic`;
         above ``dense_max`` unknowns ``hz``, ``hd`` and ``gp`` are kept for the
         matrix-free solve instead of ``J``.
         """
@@ -173,80 +237,19 @@ class _Residual:
         hz = hz_t.reshape(n_s, n_s, R, M).transpose(2, 0, 1, 3)
         hd = hd_t.reshape(n_s, nfe, R, M).transpose(2, 0, 1, 3)
         out.update(Reff=Reff, Gt=G_t)
+        if not jacobian:
+            return out
         if n_s * (2 * H + 1) <= self.settings.dense_max:
             out["J"] = self.jacobian(rows, H, M, hz, hd, gp)
         else:
             out.update(hz=hz, hd=hd, gp=gp.reshape(R, M, n_s))
         return out
 
-    def _partials_fast(self, rows, P, instant, z, y, vrel, d, r, h, dq_dp, dq_dq, M):
-        """Eliminated partials in instants-last layout via the block-triangular solve.
-
-        Returns ``G_t`` (m, 1 + n_s + nfe, N) = ``r_y^-1 [r, r_z, r_d]``,
-        ``hz_t`` (n_s, n_s, N), ``hd_t`` (n_s, nfe, N) and ``h_lin`` (N, n_s);
-        only sets the residual scales (and returns Nones) when the rows have
-        none yet and no Jacobian is wanted.
-        """
-        asm, structure = self.asm, self.structure
-        els = structure.els
-        N = z.shape[0]
-        m, n_s = structure.m, structure.n_s
-        fe = structure.fe
-        nfe = len(fe)
-        u = instant.u
-        FUt = np.empty((structure.nmech, N))
-        FDt = np.empty((nfe, N))
-        vdep = set(P.vdep)
-        Jt = np.empty((m, m, rows.R, M))                                      # (m, m, N)
-        Jt[...] = rows.prep.K0.transpose(1, 2, 0)[..., None]
-        Jt = Jt.reshape(m, m, N)
-        for k, i in enumerate(asm.layout.mech):
-            el, ep = els[i].element, P.eparams[i]
-            fu, fv, fdd = el.partials(ep, u[:, k], vrel[:, k], d.get(i), None)
-            FUt[k] = fu
-            if i in structure.fe_elem:
-                FDt[structure.fe_elem[i]] = fdd
-            if k in vdep:
-                asm.layout.stamp_velocity(Jt, k, fv)
-        for k, i in enumerate(asm.layout.res):
-            dp_dq = els[i].element.dpressure_drop(P.eparams[i], y[:, asm.layout.y_res_flow[k]])
-            Jt[structure.nmf + structure.nhf + k, asm.layout.y_res_flow[k]] -= dp_dq
-        q = 1 + n_s + nfe
-        bt = np.empty((m, q, N))
-        bt[:, 0, :] = r.T
-        bt[:, 1:1 + n_s, :] = structure.rz_const[:, :, None]
-        if structure.nmf:
-            bt[:structure.nmf, 1:1 + n_s, :] += np.tensordot(structure.Su, FUt, axes=(0, 0))
-        bt[:, 1 + n_s:, :] = 0.0
-        for j, f in enumerate(fe):
-            bt[:structure.nmf, 1 + n_s + j, :] = structure.Dmf[structure.fpos[f]][:, None] * FDt[j][None, :]
-        if rows.rscale is None:
-            R = rows.R
-            Jm = np.abs(Jt).reshape(m, m, R, M).max(axis=3).transpose(2, 0, 1)
-            rzm = np.abs(bt[:, 1:1 + n_s, :]).reshape(m, n_s, R, M).max(axis=3).transpose(2, 0, 1)
-            rows.rscale = self._scale_from(rows, Jm, rzm)
-        Gt = self.tri.solve_t(Jt, bt)
-        # h_y @ G from the structure of h_y: u' = v, compliance volume rate q, inertance dp
-        hyG = np.zeros((n_s, q, N))
-        hyG[asm.layout.z_displacement] = Gt[asm.layout.y_velocity]
-        hyG[asm.layout.z_com_pressure] = Gt[asm.layout.y_com_flow]
-        for k in range(structure.ni):
-            pa, pb = structure.ine_p[k]
-            acc = np.zeros((q, N))
-            if pa is not None:
-                acc += Gt[pa]
-            if pb is not None:
-                acc -= Gt[pb]
-            hyG[asm.layout.z_ine_flow[k]] = acc * dq_dp[k]
-        h_lin = h - hyG[:, 0, :].T
-        hz_t = -hyG[:, 1:1 + n_s, :]
-        for k in range(structure.ni):
-            hz_t[asm.layout.z_ine_flow[k], asm.layout.z_ine_flow[k]] += dq_dq[k]
-        hd_t = -hyG[:, 1 + n_s:, :]
-        return Gt, hz_t, hd_t, h_lin
-
     def _partials_generic(self, rows, P, instant, z, y, vrel, d, r, Jy, h, dq_dp, dq_dq, M, jac):
-        """As :meth:`_partials_fast` with dense LU solves and internal element states."""
+        """Eliminated partials in instants-last layout: ``G_t`` (m, 1 + n_s + nfe, R*M) = ``r_y^-1 [r, r_z, r_d]``,
+        ``hz_t`` (n_s, n_s, R*M), ``hd_t`` (n_s, nfe, R*M) and ``h_lin`` (R*M, n_s), by dense (or
+        block-triangular) solves per instant; finite differences for elements with internal states.
+        Only sets the residual scales (and returns None) when no Jacobian is wanted."""
         asm, structure = self.asm, self.structure
         els = structure.els
         RM = z.shape[0]

@@ -125,6 +125,18 @@ class _Rows:
         self.gscale = np.ones((self.R, structure.n_s))
         self.rscale = None
         self._flat: dict = {}
+        self._memo: dict = {}
+        # per element parameter: its value where equal in every row (None where it varies)
+        self._uniform = [{k: (float(v[0]) if np.size(v) and np.all(v == v.flat[0]) else None) for k, v in ep.items()}
+                         for ep in prep.eparams]
+
+    def memo(self, key, make):
+        """``make()`` cached per key while ``omega`` is the same array (continuation changes it)."""
+        got = self._memo.get(key)
+        if got is None or got[0] is not self.omega:
+            got = (self.omega, make())
+            self._memo[key] = got
+        return got[1]
 
     _ARRAYS = ("omega", "amp", "zrest", "yrest", "alpha", "zscale", "yscale", "gscale")
 
@@ -138,6 +150,8 @@ class _Rows:
             setattr(new, a, getattr(self, a)[idx])
         new.rscale = None if self.rscale is None else self.rscale[idx]
         new._flat = {}
+        new._memo = {}
+        new._uniform = self._uniform
         return new
 
     def flat(self, M: int, k0: bool = True) -> Prepared:
@@ -145,18 +159,30 @@ class _Rows:
 
         With ``k0=False`` the constant Jacobian ``K0`` is left out (a
         placeholder), for evaluations that do not ask the assembler for its
-        Jacobian.
+        Jacobian; a parameter equal in every row is then a read-only view of
+        one value (no copy), the others are repeated once per array (arrays
+        shared between elements are repeated once).
         """
         key = (M, k0)
         if key not in self._flat:
-            idx = np.repeat(np.arange(self.R), M)
             p = self.prep
             if k0:
-                self._flat = {key: p.take(idx)}
+                self._flat = {key: p.take(np.repeat(np.arange(self.R), M))}
             else:
                 m = p.K0.shape[1]
-                self._flat = {key: replace(p, B=len(idx), K0=np.zeros((0, m, m)), areas=p.areas[idx],
-                                           eparams=[{k: v[idx] for k, v in ep.items()} for ep in p.eparams])}
+                N = self.R * M
+                done: dict = {}
+
+                def rep(v, u):
+                    if u is not None:
+                        return np.broadcast_to(np.float64(u), (N,))
+                    got = done.get(id(v))
+                    if got is None:
+                        got = done[id(v)] = np.repeat(v, M)
+                    return got
+                self._flat = {key: replace(p, B=N, K0=np.zeros((0, m, m)), areas=np.repeat(p.areas, M, axis=0),
+                                           eparams=[{k: rep(v, un[k]) for k, v in ep.items()}
+                                                    for ep, un in zip(p.eparams, self._uniform)])}
         return self._flat[key]
 
 # ---------------------------------------------------------------------------
@@ -165,15 +191,62 @@ class _Rows:
 
 _ROW_KEYS = ("Rs", "Reff", "r", "FT", "J", "phi", "Pmin", "hz", "hd", "gp")
 _FLAT_KEYS = ("Gt",)  #: instants-last arrays (..., R*M)
+_SPARSE_KEYS = ("_G", "_hz", "_hd")  #: sparse entries (key -> float, (R, 1) or (R, M))
+
+
+class _Evaluation(dict):
+    """The dict of :meth:`_HB.evaluate <bushframe.solvers.hb.residual._Residual.evaluate>`.
+
+    Where the kernel evaluates, the eliminated partials are held sparse
+    (``_G``, ``_hz``, ``_hd``: entry -> float, (R, 1) or (R, M)); the dense
+    ``Gt`` (m, q, R*M) and, for the matrix-free solve, ``hz``
+    (R, n_s, n_s, M) and ``hd`` (R, n_s, nfe, M) are built from them on
+    first access (``ev["Gt"]``), so every documented key is there.
+    """
+
+    def __missing__(self, key):
+        if key == "Gt" and "_G" in self:
+            m, q, R, M = self["_shape"]
+            out = np.zeros((m, q, R, M))
+            for (i, j), v in self["_G"].items():
+                out[i, j] = v
+            val = out.reshape(m, q, R * M)
+        elif key in ("hz", "hd") and "_hz" in self:
+            n_s, nfe, R, M = self["_partial_shape"]
+            out = np.zeros((R, n_s, n_s if key == "hz" else nfe, M))
+            for (l, k), v in self["_" + key].items():
+                out[:, l, k] = v
+            val = out
+        else:
+            raise KeyError(key)
+        self[key] = val
+        return val
+
+    def __contains__(self, key) -> bool:
+        if dict.__contains__(self, key):
+            return True
+        if key == "Gt":
+            return dict.__contains__(self, "_G")
+        return False
+
+
+def _take_entry(v, idx):
+    return v if np.ndim(v) == 0 else v[idx]
 
 
 def _ev_take(ev: dict, idx: np.ndarray, M: int) -> dict:
     """The rows ``idx`` of an evaluation."""
     flat = (idx[:, None] * M + np.arange(M)).reshape(-1)
-    out = {}
+    out = _Evaluation()
     for k, v in ev.items():
         if k in _ROW_KEYS:
             out[k] = v[idx]
         elif k in _FLAT_KEYS:
             out[k] = v[..., flat]
+        elif k in _SPARSE_KEYS:
+            out[k] = {key: _take_entry(x, idx) for key, x in v.items()}
+        elif k == "_shape":
+            out[k] = v[:2] + (len(idx), v[3])
+        elif k == "_partial_shape":
+            out[k] = v[:2] + (len(idx), v[3])
     return out
