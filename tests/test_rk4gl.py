@@ -176,10 +176,11 @@ def test_history_tail_weight():
         assert np.isclose(history_tail_weight([al], 100, 4000)[0], w[101:].sum(), rtol=1e-12)
 
 
-def test_truncated_history_error_decreases_with_length():
+@pytest.mark.parametrize("start", ["rest", "periodic"])
+def test_truncated_history_error_decreases_with_length(start):
     m = _model("II")
     asm, prep, f, a = _batch(m, [1e-3, 1e-3], [5.0, 30.0])
-    s = dict(points_per_period=64, tolerance=1e-5)
+    s = dict(points_per_period=64, tolerance=1e-5, start=start)
     full = solve_rk4gl(asm, prep, f, a, RK4GLSettings(**s))
     assert np.all(full.diagnostics["history_truncation_error"] == 0)
     errs, est = [], []
@@ -192,7 +193,9 @@ def test_truncated_history_error_decreases_with_length():
     assert all(e2 < e1 for e1, e2 in zip(est, est[1:])), est
     # the estimate (relative error bound of the GL derivatives) is not smaller than the K error
     assert all(k <= e for k, e in zip(errs, est)), (errs, est)
-    # a history at least as long as the run is the full history
+    if start == "periodic":
+        return          # the periodic past is unlimited: no history of the run's length holds all of it
+    # from rest, a history at least as long as the run is the full history
     r = solve_rk4gl(asm, prep, f, a, RK4GLSettings(history=full.stats["steps"], **s))
     assert np.all(r.diagnostics["history_truncation_error"] == 0)
     assert np.max(np.abs(r.K / full.K - 1)) < 1e-13

@@ -26,8 +26,9 @@ from .rk4gl.solver import RK4GLSolver
 __all__ = ["solve_reference", "ReferenceSolver"]
 
 
-def _solve_row(asm: Assembly, prep: Prepared, f: float, a_pp: float, st: RK4GLSettings) -> dict:
-    """One row: march from rest until the steady-state test passes."""
+def _solve_row(asm: Assembly, prep: Prepared, f: float, a_pp: float, st: RK4GLSettings, start=None) -> dict:
+    """One row: march from rest (or from its periodic start, a one-row ``PeriodicStart``) until the
+    steady-state test passes."""
     N = int(st.points_per_period)
     els = asm.network.elements
     fpos = [asm.layout.frac_position[i] for i in asm.layout.frac]
@@ -41,6 +42,9 @@ def _solve_row(asm: Assembly, prep: Prepared, f: float, a_pp: float, st: RK4GLSe
     z = asm.rest_state(prep)
     y = asm.rest_unknowns(prep)
     T = [np.zeros(1) for _ in alphas]
+    if start is not None:
+        z = np.array(start.z0.T, dtype=float)
+        T = [np.array(start.T[j, :, 0], dtype=float) for j in range(len(alphas))]
     e1 = np.exp(-2j * np.pi * np.arange(N) / N)
     X1 = np.sin(2 * np.pi * np.arange(N) / N) @ e1
     prev = None
@@ -61,7 +65,11 @@ def _solve_row(asm: Assembly, prep: Prepared, f: float, a_pp: float, st: RK4GLSe
             x4, v4 = np.array([half * np.sin(ph4)]), np.array([half * w * np.cos(ph4)])
             # stage 1: history T(n) ending at t_n; T(n+1) once u[n] is known
             u = asm.layout.element_displacements(z, x1)[:, fpos]
-            T_new = [hist[j].push(u[:, j]) for j in range(len(alphas))]
+            if start is None:
+                T_new = [hist[j].push(u[:, j]) for j in range(len(alphas))]
+            else:
+                T_new = [hist[j].push(u[:, j] - start.u[j, :, k]) + start.T[j, :, (k + 1) % N]
+                         for j in range(len(alphas))]
             d = {i: cf[j] * (u[:, j] + T[j]) for j, i in enumerate(asm.layout.frac)}
             umax, umin, usum = np.maximum(umax, u[0]), np.minimum(umin, u[0]), usum + u[0]
             dmax = np.maximum(dmax, np.abs([u[0, j] + T[j][0] for j in range(nf)]))
@@ -126,15 +134,22 @@ def solve_reference(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m,
 
     Same arguments and result as :func:`~bushframe.solvers.rk4gl.solve_rk4gl`
     (``traces`` are not recorded; ``settings.engine`` is ignored: the history
-    is always the direct sum).
+    is always the direct sum). With ``settings.start = "periodic"`` every row
+    starts from the same periodic start as there
+    (:func:`~bushframe.solvers.rk4gl.start.periodic_start`).
     """
+    from .rk4gl.start import periodic_start  # noqa: PLC0415
+
     st = settings or RK4GLSettings()
     B = prep.B
     freq = np.asarray(freq_hz, dtype=float) * np.ones(B)
     amp = np.asarray(amp_pp_m, dtype=float) * np.ones(B)
+    start = (periodic_start(asm, prep, freq, amp, int(st.points_per_period), st.history)
+             if st.start == "periodic" else None)
     res = []
     for b in range(B):
-        res.append(_solve_row(asm, prep.take(np.array([b])), float(freq[b]), float(amp[b]), st))
+        one = None if start is None else start.take(np.arange(B) == b)
+        res.append(_solve_row(asm, prep.take(np.array([b])), float(freq[b]), float(amp[b]), st, one))
         if progress is not None:
             progress(b + 1, B)
     steps = [r["steps"] for r in res]

@@ -39,6 +39,7 @@ from ..base import Reason, SteadyState
 from ..diagnostics import apply_diagnoses, diagnosed_elements
 from .history import Histories, truncation_estimate
 from .settings import RK4GLSettings
+from .start import SOURCE_REST, PeriodicStart, periodic_start
 
 __all__ = ["solve_rk4gl", "dft_first_harmonic"]
 
@@ -51,7 +52,7 @@ def dft_first_harmonic(sig: np.ndarray) -> np.ndarray:
 
 
 def solve_rk4gl(asm, prep, freq_hz: np.ndarray, amp_pp_m: np.ndarray,
-                settings: RK4GLSettings | None = None, progress=None) -> SteadyState:
+                settings: RK4GLSettings | None = None, progress=None, start: PeriodicStart | None = None) -> SteadyState:
     """Periodic steady state and dynamic stiffness of every row by RK4/GL.
 
     Parameters
@@ -64,15 +65,20 @@ def solve_rk4gl(asm, prep, freq_hz: np.ndarray, amp_pp_m: np.ndarray,
     settings : RK4GLSettings
     progress : callable, optional
         Called as ``progress(done_rows, total_rows)`` after each period.
+    start : PeriodicStart, optional
+        The periodic start to march from (:func:`~bushframe.solvers.rk4gl.start.periodic_start`);
+        by default it is built when ``settings.start`` is ``"periodic"`` (from rest otherwise).
 
     Returns
     -------
     SteadyState
         Diagnostics ``periods`` (periods integrated), ``change`` (last
         period-to-period RMS change / peak-to-peak ``F_T``),
-        ``min_pressure_pa``, ``harmonic_ratio_2_5`` and
-        ``history_truncation_error`` (0 with the full history); stats ``steps``, ``row_steps``
-        and ``history_engine``; element diagnostics from the last period.
+        ``min_pressure_pa``, ``harmonic_ratio_2_5``,
+        ``history_truncation_error`` (0 with the full history) and ``start``
+        (where the initial state came from: 0 rest, 1 linear response, 2
+        harmonic balance); stats ``steps``, ``row_steps`` and
+        ``history_engine``; element diagnostics from the last period.
 
     Raises
     ------
@@ -80,7 +86,12 @@ def solve_rk4gl(asm, prep, freq_hz: np.ndarray, amp_pp_m: np.ndarray,
         On Ctrl-C (KeyboardInterrupt, also from ``progress``), carrying the
         partial :class:`SteadyState` and the mask of the rows that had finished.
     """
-    march = _March(asm, prep, freq_hz, amp_pp_m, settings or RK4GLSettings())
+    settings = settings or RK4GLSettings()
+    if settings.start not in ("periodic", "rest"):
+        raise ValueError(f"RK4GLSettings.start must be 'periodic' or 'rest', got {settings.start!r}")
+    if start is None and settings.start == "periodic":
+        start = periodic_start(asm, prep, freq_hz, amp_pp_m, int(settings.points_per_period), settings.history)
+    march = _March(asm, prep, freq_hz, amp_pp_m, settings, start)
     try:
         for period in range(march.settings.max_periods):
             if not march.period(period):
@@ -109,7 +120,7 @@ class _Excitation:
 class _March:
     """The batch marching together: its state (row-last layout) and the per-row outcome."""
 
-    def __init__(self, asm, prep, freq_hz, amp_pp_m, settings: RK4GLSettings):
+    def __init__(self, asm, prep, freq_hz, amp_pp_m, settings: RK4GLSettings, start: PeriodicStart | None = None):
         self.asm, self.settings = asm, settings
         lay, els = asm.layout, asm.network.elements
         self.N = N = int(settings.points_per_period)
@@ -144,6 +155,12 @@ class _March:
         self.cfac = self.h[None, :] ** (-alphas)                       # (nf, B)
         self.T_cur = np.zeros((nfrac, B))
         self.T_new = np.zeros((nfrac, B))
+        # periodic start: the engines sum the deviation from the estimate, T_p adds its periodic past
+        self.start = start
+        self.out_start = np.full(B, SOURCE_REST) if start is None else np.asarray(start.source).copy()
+        if start is not None:
+            self.z = np.array(start.z0, dtype=float)
+            self.T_cur = np.array(start.T[:, :, 0], dtype=float)
         self.truncated = settings.history is not None
         self.exc = _Excitation(N)
         self.prev_FT = None
@@ -219,7 +236,11 @@ class _March:
         # stage 1: history ending at t_n
         u = stp.displacements(z, x1)
         uf = u[fsel]
-        hist.push(uf, T_new)
+        if self.start is None:
+            hist.push(uf, T_new)
+        else:
+            hist.push(uf - self.start.u[:, :, k], T_new)
+            T_new += self.start.T[:, :, (k + 1) % self.N]
         d = uf + T_cur
         if stats is not None:
             np.maximum(stats["umax"], uf, out=stats["umax"])
@@ -286,7 +307,9 @@ class _March:
         spec = np.abs(np.fft.rfft(FT[leave], axis=1))
         self.out_harm[rows] = spec[:, 2:6] / np.maximum(spec[:, 1:2], 1e-300) if self.N >= 12 else np.nan
         if stats is not None and len(self.asm.layout.frac):
-            est = [truncation_estimate(self.alphas[j, rows], st.history, self.steps, self.N,
+            # a periodic past is as long as any history: the estimate for the longest one the run allows
+            n_hist = self.steps if self.start is None else max(self.steps, st.max_periods * self.N)
+            est = [truncation_estimate(self.alphas[j, rows], st.history, n_hist, self.N,
                                        stats["usum"][j, leave] / self.N,
                                        0.5 * (stats["umax"][j, leave] - stats["umin"][j, leave]),
                                        stats["dmax"][j, leave])
@@ -348,6 +371,8 @@ class _March:
         self.stp = self.stp.take(kidx)
         self.cfac = self.cfac[:, keep]
         self.T_cur, self.T_new = self.T_cur[:, keep], self.T_new[:, keep]
+        if self.start is not None:
+            self.start = self.start.take(keep)
         self.hist.keep(keep)
 
     # ------------------------------------------------------------------ result
@@ -356,7 +381,8 @@ class _March:
         if self.settings.traces and self.traces is not None:
             self.traces["excitation_contribution"] = {els[i].name: s for i, s in lay.excitation_signs().items()}
         diag = {"periods": self.out_periods, "change": self.out_change, "min_pressure_pa": self.out_pmin,
-                "harmonic_ratio_2_5": self.out_harm, "history_truncation_error": self.out_trunc}
+                "harmonic_ratio_2_5": self.out_harm, "history_truncation_error": self.out_trunc,
+                "start": self.out_start}
         warnings = np.empty(self.B, dtype=object)
         warnings[:] = [list(w) for w in self.warnings]
         stats = {"steps": int(self.steps), "row_steps": int(self.row_steps), "history_engine": self.hist.kind}

@@ -40,6 +40,15 @@ class RK4GLSettings(SolverSettings):
         full Jacobian at every stage (:meth:`Assembly.solve`), the slower
         original path, kept for cross-checks and benchmarks. Both give the same
         result to the Newton tolerance.
+    start : {"periodic", "rest"}
+        ``"periodic"`` (default): every row starts from its periodic state
+        estimate (harmonic balance; the linearised response where it does
+        not converge) with the Grünwald-Letnikov history filled by the
+        periodic past of that estimate (:mod:`~bushframe.solvers.rk4gl.start`),
+        so the march only confirms the steady state (2 to 3 periods for
+        IV-1). ``"rest"``: the paper's start at rest, exactly as before (the
+        golden RK4/GL records of earlier versions were made so); both stop
+        at the same steady-state test and agree to its tolerance.
     """
 
     points_per_period: int = setting(512, "RK4/GL steps per period N_h", ge=16, le=1 << 16,
@@ -51,3 +60,5 @@ class RK4GLSettings(SolverSettings):
     engine: str = setting("auto", "GL history engine", choices=("auto", "fast", "direct"))
     traces: bool = setting(False, "return the last period's time traces")
     algebraic: str = setting("block", "algebraic solve of the stages", choices=("block", "newton"))
+    start: str = setting("periodic", "initial state: the periodic estimate (harmonic balance, the linear response "
+                                     "where it fails) with its periodic GL past, or rest", choices=("periodic", "rest"))

@@ -38,6 +38,7 @@ class RK4GLSolver(Solver):
         DiagnosticSpec("rk4_lambda_h", "-", "largest |lambda h| of the network linearised at rest"),
         DiagnosticSpec("rk4_amplification", "-", "largest RK4 amplification |R(lambda h)| per step"),
         DiagnosticSpec("history_truncation_error", "-", "estimated relative GL error of a truncated history"),
+        DiagnosticSpec("start", "-", "initial state: 0 rest, 1 linear response, 2 harmonic balance", kind="i"),
     )
 
     @classmethod
