@@ -25,7 +25,6 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
-import numpy as np
 import typer
 from rich.markup import escape
 
@@ -229,6 +228,8 @@ def validate(
       bushframe validate model_defs/IV-1.yaml
       bushframe validate my_bushing.yaml --verbose
     """
+    import numpy as np  # noqa: PLC0415
+
     from .model import load_model  # noqa: PLC0415
 
     with guard(verbose):
@@ -294,6 +295,8 @@ def plot(
       bushframe plot out/stiffness.csv
       bushframe plot out/stiffness.csv --data examples/data/measured_dynamic_stiffness.csv --out fig.png
     """
+    import numpy as np  # noqa: PLC0415
+
     from .output import atomic_write  # noqa: PLC0415
     from .plotting import load_curves, stiffness_figure_png  # noqa: PLC0415
 

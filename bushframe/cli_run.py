@@ -12,7 +12,6 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import typer
 from rich.markup import escape
 
@@ -293,7 +292,7 @@ def write_complete_results(res, setup: RunSetup, out_dir: Path, fmt: str, extra:
 
 def report_run(res, paths: dict, quiet: bool, verbose: bool) -> None:
     """Points converged and files written, the warnings; exit 3 when some points did not converge."""
-    n_bad = int(np.sum(~res.converged))
+    n_bad = int((~res.converged).sum())
     if not quiet:
         err.print(f"{len(res.K) - n_bad}/{len(res.K)} points converged in {res.elapsed_s:.2f} s; wrote "
                   + ", ".join(str(p) for p in paths.values()))

@@ -11,7 +11,6 @@ import re
 import signal
 import traceback
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -37,6 +36,8 @@ out = Console(highlight=False, markup=False, soft_wrap=True)
 
 def parse_freqs(text: str) -> np.ndarray:
     """``"1:50:1"`` (inclusive) or ``"1,2,5"`` -> frequencies [Hz]."""
+    import numpy as np  # noqa: PLC0415 - numpy only when a command computes (not for --help)
+
     hint = "give start:stop:step in Hz (stop included), e.g. 1:50:1, or a comma list 5,10,20"
     try:
         if ":" in text:
@@ -71,6 +72,8 @@ def parse_freqs(text: str) -> np.ndarray:
 
 def parse_amplitudes(text: str) -> np.ndarray:
     """``"0.1,0.5,1.0,2.0"`` (peak-to-peak mm) -> amplitudes [m]."""
+    import numpy as np  # noqa: PLC0415
+
     try:
         vals = np.array([float(p) for p in text.split(",") if p.strip()])
     except ValueError:
@@ -125,6 +128,8 @@ def internal_error(exc: BaseException, verbose: bool) -> None:
 @contextlib.contextmanager
 def guard(verbose: bool = False):
     """User errors -> message and exit 2/4; Ctrl-C -> 130; anything else -> internal error, exit 1."""
+    import numpy as np  # noqa: PLC0415
+
     try:
         with np.errstate(all="ignore"):
             yield

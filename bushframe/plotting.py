@@ -1,4 +1,9 @@
-"""Plots of dynamic stiffness spectra (matplotlib, Agg backend)."""
+"""Plots of dynamic stiffness spectra (matplotlib's object API and its Agg canvas, no pyplot).
+
+matplotlib is imported when a figure is drawn, not with this module: a
+command that writes no plot does not pay for it, and pyplot (with its
+backend machinery) is never loaded.
+"""
 from __future__ import annotations
 
 import csv
@@ -8,13 +13,13 @@ import math
 import os
 from dataclasses import dataclass
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
 
 __all__ = ["stiffness_figure", "stiffness_figure_png", "Curves", "load_curves"]
+
+#: figure size [in] and the margins of the two stacked axes (fixed: no layout pass at draw time)
+_FIGSIZE = (7.5, 7.0)
+_MARGINS = {"left": 0.105, "right": 0.975, "bottom": 0.075, "top": 0.955, "hspace": 0.07}
 
 
 def stiffness_figure(res, data=None, title: str | None = None):
@@ -27,9 +32,14 @@ def stiffness_figure(res, data=None, title: str | None = None):
     data : MeasuredData, optional
         Measured points to overlay (crosses, same colour per amplitude).
     """
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.5, 7), sharex=True)
+    import matplotlib  # noqa: PLC0415 - on demand (see the module docstring)
+    from matplotlib.figure import Figure  # noqa: PLC0415
+
+    fig = Figure(figsize=_FIGSIZE)
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    fig.subplots_adjust(**_MARGINS)
     amps = np.unique(res.amplitude_pp_m)
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
     for j, a in enumerate(amps):
         c = colors[j % len(colors)]
         sel = res.at_amplitude(a)
@@ -54,16 +64,17 @@ def stiffness_figure(res, data=None, title: str | None = None):
     ax2.grid(True, alpha=0.3)
     ax1.legend(fontsize=8, ncol=2)
     ax1.set_title(title or f"Dynamic stiffness of model {res.model}" + (f" ({res.method})" if res.method else ""))
-    fig.tight_layout()
     return fig
 
 
 def stiffness_figure_png(res, data=None, title: str | None = None) -> bytes:
     """:func:`stiffness_figure` rendered to PNG bytes."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415
+
     fig = stiffness_figure(res, data, title)
+    FigureCanvasAgg(fig)                   # the figure draws on an Agg canvas (no pyplot, no GUI backend)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
     return buf.getvalue()
 
 

@@ -219,3 +219,61 @@ def test_one_nonfinite_row_does_not_spoil_the_batch_newton():
     good = [0, 2, 3]
     assert np.all(np.isfinite(y[good]))
     assert np.all(np.abs(r[good]) <= 1e-9 * np.abs(r0[good]).max(axis=1, keepdims=True) + 1e-12)
+
+
+# ---------------------------------------------------------------------------
+# the assembler's graph algorithms (pure Python, no scipy.sparse at start-up)
+# ---------------------------------------------------------------------------
+
+def _brute_matching_size(inc):
+    import itertools
+
+    n, m = inc.shape
+    best = 0
+    for k in range(min(n, m), 0, -1):
+        for rows in itertools.combinations(range(n), k):
+            for cols in itertools.permutations(range(m), k):
+                if all(inc[r, c] for r, c in zip(rows, cols)):
+                    return k
+    return best
+
+
+def test_maximum_matching_is_a_valid_maximum_matching():
+    from bushframe.assembler.graph import maximum_matching
+
+    rng = np.random.default_rng(4)
+    for _ in range(300):
+        n, m = rng.integers(1, 6), rng.integers(1, 6)
+        inc = rng.random((n, m)) < rng.uniform(0.15, 0.7)
+        match = maximum_matching(inc)
+        used = match[match >= 0]
+        assert len(set(used.tolist())) == len(used)                       # a column at most once
+        assert all(inc[r, c] for r, c in enumerate(match) if c >= 0)      # only edges
+        assert len(used) == _brute_matching_size(inc)                     # maximum
+
+
+def test_strong_components_partition_by_mutual_reachability():
+    from bushframe.assembler.graph import strong_components
+
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        n = int(rng.integers(1, 9))
+        adj = rng.random((n, n)) < rng.uniform(0.05, 0.5)
+        reach = adj | np.eye(n, dtype=bool)
+        for k in range(n):                                                # transitive closure
+            reach |= reach[:, [k]] & reach[[k], :]
+        ncomp, labels = strong_components(adj)
+        assert ncomp == len(set(labels.tolist())) and labels.min() >= 0
+        same = reach & reach.T
+        assert np.array_equal(labels[:, None] == labels[None, :], same)
+
+
+@pytest.mark.parametrize("name", ["I", "II", "III", "IV-0", "IV-1", "IV-2"])
+def test_shipped_models_have_a_unique_matching(name):
+    """Every block of the shipped models is 1 x 1: the perfect matching is unique, so the block plan
+    (and every number of the time-marching solvers) does not depend on the matching algorithm."""
+    m = load_model(MODEL_DEFS / f"{name}.yaml")
+    asm = m.assembly()
+    prep = asm.prepare(m.parameters.evaluate(np.full(2, 1e-3)), 2)
+    plan = asm.block_plan(prep)
+    assert all(len(br) == 1 for lv in plan.levels for br, _ in lv.blocks)

@@ -107,8 +107,9 @@ def test_rk4gl_flags_with_tf_are_reported_not_silently_ignored(tmp_path):
 
 
 def test_exit_code_3_when_points_do_not_converge(tmp_path):
+    # from the periodic start 2 periods confirm the steady state to the default tolerance: ask for more
     res = cli("run", MODEL_DEFS / "II.yaml", "--method", "rk4gl", "--max-periods", "2", "--points-per-period", "32",
-              "--freqs", "5", "--amplitudes", "1", "--out", tmp_path / "o", "--no-plot")
+              "--tolerance", "1e-12", "--freqs", "5", "--amplitudes", "1", "--out", tmp_path / "o", "--no-plot")
     assert res.exit_code == 3 and "no steady state within 2 periods" in res.output
 
 

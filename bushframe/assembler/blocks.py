@@ -10,8 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import connected_components, maximum_bipartite_matching
+from .graph import maximum_matching, strong_components
 
 __all__ = ["BlockPlan"]
 
@@ -92,14 +91,13 @@ class BlockPlan:
                      for k in vdep]
             return BlockPlan(np.zeros(0, dtype=int), [], terms)
         inc = asm.incidence_pattern(vdep)
-        match = maximum_bipartite_matching(csr_matrix(inc.astype(float)), perm_type="column")
+        match = maximum_matching(inc)
         if np.any(match < 0):
             return None
         # row r depends on row r2 when r reads the unknown matched to r2
         adj = inc[:, match].copy()
         np.fill_diagonal(adj, False)
-        ncomp, labels = connected_components(csr_matrix(adj.astype(float)), directed=True,
-                                             connection="strong")
+        ncomp, labels = strong_components(adj)
         deps = [set() for _ in range(ncomp)]
         for r, r2 in zip(*np.nonzero(adj)):
             if labels[r] != labels[r2]:

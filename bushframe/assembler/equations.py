@@ -4,12 +4,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import maximum_bipartite_matching
-
 from ..errors import NetworkError
 from ..linalg import lstsq_rows
 from ..network import Network
+from .graph import maximum_matching
 from .layout import Layout, build_layout
 
 __all__ = ["Assembly", "Prepared", "Instant", "assemble"]
@@ -100,7 +98,7 @@ class Assembly:
             return
         inc = self.incidence_pattern(lay.velocity_dependent)
         nmf = len(lay.mech_free)
-        match = maximum_bipartite_matching(csr_matrix(inc.astype(float)), perm_type="column")
+        match = maximum_matching(inc)
         if np.all(match >= 0):
             return
         msgs = []

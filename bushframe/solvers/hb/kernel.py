@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fourier import _analyse, _ddt, _synth
+from .fourier import _synth
 from .linalg import _solve_small
 from .structure import _Rows
 
@@ -224,7 +224,7 @@ class _Kernel:
             ``max_j |dr/dy|`` and ``max_j |dr/dz|`` over the instants (only while
             the rows have no residual scales).
         """
-        st, lay = self.st, self.lay
+        lay = self.lay
         R, M = ins["FT"].shape
         n_s = self.n_s
         ep, u, v, d = ins["ep"], ins["u"], ins["v"], ins["d"]
