@@ -131,10 +131,18 @@ class Stepper:
 
     # ------------------------------------------------------------------ set-up
     def _build(self, els, prep):
+        """Precompute the solve of this batch: static forces, constant residual, element terms, levels, outputs."""
+        K0 = np.ascontiguousarray(np.moveaxis(prep.K0, 0, -1))   # (m, m, B)
+        self._build_static(els, prep)
+        self._build_terms(els, prep)
+        self._build_levels(K0)
+        self._build_outputs(els, prep)
+        self._make_program()
+
+    def _build_static(self, els, prep):
+        """Static mechanical forces grouped by class, and the constant part ``c = Gs Fs + Gz z + gx xdot``."""
         asm, B, m = self.asm, self.B, self.asm.layout.m
         nmf = self.nmf
-        plan = self.plan
-        # static mechanical forces, grouped by class
         self._vstatic = list(prep.vstatic)
         spos = {k: j for j, k in enumerate(self._vstatic)}
         self._static_calls = _calls(els, prep, [(asm.layout.mech[k], spos[k]) for k in self._vstatic])
@@ -143,14 +151,12 @@ class Stepper:
             fr = self._fidx[c.pos_mech]
             c.dsel = None if np.all(fr < 0) else (int(fr[0]) if c.n == 1 else fr)
             c.usel = int(c.pos_mech[0]) if c.n == 1 else c.pos_mech
-        # constant part of the residual: c = Gs Fs + Gz z + gx xdot
         Gs = np.zeros((m, len(self._vstatic)))
         for j, k in enumerate(self._vstatic):
             for col in (asm.layout.mech_a[k], asm.layout.mech_b[k]):
                 if col >= 2:
                     Gs[col - 2, j] += asm.layout.mech_incidence[k, col]
         Gz = asm.layout.state_coupling
-        nr = len(asm.layout.res)
         gx = np.zeros((m, B))
         for t in range(len(asm.layout.tr)):
             for mcl, sm in ((asm.layout.tr_ma[t], 1.0), (asm.layout.tr_mb[t], -1.0)):
@@ -161,16 +167,17 @@ class Stepper:
                         gx[nmf + hcl - 1] += sm * sh * prep.areas[:, t]
         self._Gs, self._Gz = Gs, Gz
         self._gx = gx if np.any(gx) else None
-        K0 = np.ascontiguousarray(np.moveaxis(prep.K0, 0, -1))   # (m, m, B)
-        # element terms
+
+    def _build_terms(self, els, prep):
+        """Element terms that read unknowns, grouped into calls per level (-1: before the first level)."""
+        asm, plan = self.asm, self.plan
         terms = plan.terms
         self._tidx = {id(t): n for n, t in enumerate(terms)}
         self._vdep = [t.pos for t in terms if t.kind == "mech"]
         vpos = {k: j for j, k in enumerate(self._vdep)}
-        self._nres = nr
-        levels = [-1] + list(range(len(plan.levels)))
+        self._nres = len(asm.layout.res)
         self._ready = {}
-        for L in levels:
+        for L in [-1] + list(range(len(plan.levels))):
             items_m = [(t.elem, vpos[t.pos]) for t in terms if t.kind == "mech" and t.level == L]
             items_r = [(t.elem, t.pos) for t in terms if t.kind == "res" and t.level == L]
             calls = []
@@ -192,10 +199,13 @@ class Stepper:
                                           lambda t: list(c.pos).index(t.pos), L)
                 calls.append(c)
             self._ready[L] = calls
-        # levels: known-part pulls from K0 and inverses of the diagonal blocks
+
+    def _build_levels(self, K0):
+        """Per level: the pulls of known unknowns from ``K0`` and the inverses of the diagonal blocks."""
+        m = self.asm.layout.m
         self._lv = []
         known = np.zeros(m, dtype=bool)
-        for lv in plan.levels:
+        for lv in self.plan.levels:
             E, U = lv.rows, lv.cols
             pull = []
             for ei, e in enumerate(E):
@@ -226,23 +236,24 @@ class Stepper:
                 rec["linear"] = all(t.linear for t in lv.self_terms)
             known[U] = True
             self._lv.append(rec)
-        # transmitted force F_T = ws Fs + wv Fv + transformer forces at the excitation node
-        self._ws = asm.layout.mech_incidence[self._vstatic, 1].copy()
-        self._wv = asm.layout.mech_incidence[self._vdep, 1].copy() if self._vdep else np.zeros(0)
-        self._ftr = [(int(asm.layout.tr_ha[t]), int(asm.layout.tr_hb[t]), asm.layout.tr_mech_incidence[t, 1] * prep.areas[:, t])
-                     for t in range(len(asm.layout.tr)) if asm.layout.tr_mech_incidence[t, 1]]
-        # derivatives
-        self._ine_calls = _calls(els, prep, [(i, k) for k, i in enumerate(asm.layout.ine)])
+
+    def _build_outputs(self, els, prep):
+        """``F_T = ws Fs + wv Fv + transformer forces``, and the element calls of the state derivatives."""
+        asm, nr = self.asm, len(self.asm.layout.res)
+        lay = asm.layout
+        self._ws = lay.mech_incidence[self._vstatic, 1].copy()
+        self._wv = lay.mech_incidence[self._vdep, 1].copy() if self._vdep else np.zeros(0)
+        self._ftr = [(int(lay.tr_ha[t]), int(lay.tr_hb[t]), lay.tr_mech_incidence[t, 1] * prep.areas[:, t])
+                     for t in range(len(lay.tr)) if lay.tr_mech_incidence[t, 1]]
+        self._ine_calls = _calls(els, prep, [(i, k) for k, i in enumerate(lay.ine)])
         for c in self._ine_calls:
             kk = nr + c.pos
-            c.ha, c.hb = asm.layout.branch_a[kk], asm.layout.branch_b[kk]
-            c.zsel = asm.layout.z_ine_flow[c.pos]
-        self._com_calls = _calls(els, prep, [(i, k) for k, i in enumerate(asm.layout.com)])
+            c.ha, c.hb = lay.branch_a[kk], lay.branch_b[kk]
+            c.zsel = lay.z_ine_flow[c.pos]
+        self._com_calls = _calls(els, prep, [(i, k) for k, i in enumerate(lay.com)])
         for c in self._com_calls:
-            c.zsel = asm.layout.z_com_pressure[c.pos]
-            c.qsel = asm.layout.y_com_flow[c.pos]
-
-        self._make_program()
+            c.zsel = lay.z_com_pressure[c.pos]
+            c.qsel = lay.y_com_flow[c.pos]
 
     def _make_program(self):
         """Flatten the solve into a list of instructions (fewer lookups per stage)."""
@@ -333,15 +344,7 @@ class Stepper:
         """
         if self.plan is None:
             return self._stage_fallback(z, x, xdot, d, y0, forces)
-        B = self.B
-        # forces of the elements that do not depend on the unknowns
-        Fs = np.empty((len(self._vstatic), B))
-        for c in self._static_calls:
-            if c.n == 1:
-                Fs[c.pos[0]] = c.el.force(c.p, u[c.usel], None, None if c.dsel is None else d[c.dsel], None)
-            else:
-                dd = None if c.dsel is None else d[c.dsel].reshape(-1)
-                Fs[c.pos] = np.reshape(c.el.force(c.p, u[c.usel].reshape(-1), None, dd, None), (c.n, B))
+        Fs = self._static_forces(u, d)
         # known part of the residual of every equation
         acc = self._Gs @ Fs
         if self._Gz.shape[1]:
@@ -349,7 +352,29 @@ class Stepper:
         if self._gx is not None:
             acc += self._gx * xdot
         y = y0.copy()
-        Fv = np.empty((len(self._vdep), B))
+        Fv = np.empty((len(self._vdep), self.B))
+        okn = self._solve_program(acc, y, u, d, xdot, Fv)
+        ok = np.isfinite(y).all(axis=0)
+        if okn is not None:
+            ok &= okn
+        dz = self._derivatives(z, y)
+        extra = self._outputs(Fs, Fv, y, forces) if forces else None
+        return y, ok, dz, extra
+
+    def _static_forces(self, u, d) -> np.ndarray:
+        """Forces (n_static, B) of the elements that do not depend on the unknowns."""
+        B = self.B
+        Fs = np.empty((len(self._vstatic), B))
+        for c in self._static_calls:
+            if c.n == 1:
+                Fs[c.pos[0]] = c.el.force(c.p, u[c.usel], None, None if c.dsel is None else d[c.dsel], None)
+            else:
+                dd = None if c.dsel is None else d[c.dsel].reshape(-1)
+                Fs[c.pos] = np.reshape(c.el.force(c.p, u[c.usel].reshape(-1), None, dd, None), (c.n, B))
+        return Fs
+
+    def _solve_program(self, acc, y, u, d, xdot, Fv):
+        """Run the solve program level by level into ``y`` (in place); the Newton flags of nonlinear blocks or None."""
         okn = None
         for op in self._prog:
             kind = op[0]
@@ -377,11 +402,11 @@ class Stepper:
                     rk[ei] += coef * y[j]
                 okb = self._newton(rec, rk, y, u, d, self._vel_array(y, xdot))
                 okn = okb if okn is None else okn & okb
-        ok = np.isfinite(y).all(axis=0)
-        if okn is not None:
-            ok &= okn
-        # state derivatives
-        nmf, nhf = self.nmf, self.nhf
+        return okn
+
+    def _derivatives(self, z, y) -> np.ndarray:
+        """State derivatives (n_states, B) from the solved unknowns."""
+        nmf, B = self.nmf, self.B
         dz = np.empty_like(z)
         dz[:nmf] = y[:nmf]
         if self._ine_calls:
@@ -400,21 +425,22 @@ class Stepper:
                 dz[c.zsel[0]] = y[c.qsel[0]] / c.el.compliance(c.p, z[c.zsel[0]])
             else:
                 dz[c.zsel] = y[c.qsel] / np.reshape(c.el.compliance(c.p, z[c.zsel].reshape(-1)), (c.n, B))
-        extra = None
-        if forces:
-            FT = self._ws @ Fs
-            if len(self._wv):
-                FT += self._wv @ Fv
-            for fun, w in self._ftr_fun:
-                FT += w * fun(y)
-            F = None
-            if forces == "all":
-                F = np.empty((len(self.asm.layout.mech), B))
-                F[self._vstatic] = Fs
-                if self._vdep:
-                    F[self._vdep] = Fv
-            extra = (FT, y[nmf:nmf + nhf], F)
-        return y, ok, dz, extra
+        return dz
+
+    def _outputs(self, Fs, Fv, y, forces):
+        """``(F_T, P, F_mech)`` of :meth:`stage` (``F_mech`` only with ``forces="all"``)."""
+        FT = self._ws @ Fs
+        if len(self._wv):
+            FT += self._wv @ Fv
+        for fun, w in self._ftr_fun:
+            FT += w * fun(y)
+        F = None
+        if forces == "all":
+            F = np.empty((len(self.asm.layout.mech), self.B))
+            F[self._vstatic] = Fs
+            if self._vdep:
+                F[self._vdep] = Fv
+        return FT, y[self.nmf:self.nmf + self.nhf], F
 
     def _vel_array(self, y, xdot):
         """Velocities of all mechanical node columns (nm_all, B)."""
