@@ -26,6 +26,13 @@ from .rk4gl.solver import RK4GLSolver
 __all__ = ["solve_reference", "ReferenceSolver"]
 
 
+def _push(hist, u, start, k: int, N: int) -> list:
+    """Push ``u[n]`` (1, nf) into the row's engines; ``T(n+1)`` per element (plus the periodic past, if any)."""
+    if start is None:
+        return [hist[j].push(u[:, j]) for j in range(len(hist))]
+    return [hist[j].push(u[:, j] - start.u[j, :, k]) + start.T[j, :, (k + 1) % N] for j in range(len(hist))]
+
+
 def _solve_row(asm: Assembly, prep: Prepared, f: float, a_pp: float, st: RK4GLSettings, start=None) -> dict:
     """One row: march from rest (or from its periodic start, a one-row ``PeriodicStart``) until the
     steady-state test passes."""
@@ -65,11 +72,7 @@ def _solve_row(asm: Assembly, prep: Prepared, f: float, a_pp: float, st: RK4GLSe
             x4, v4 = np.array([half * np.sin(ph4)]), np.array([half * w * np.cos(ph4)])
             # stage 1: history T(n) ending at t_n; T(n+1) once u[n] is known
             u = asm.layout.element_displacements(z, x1)[:, fpos]
-            if start is None:
-                T_new = [hist[j].push(u[:, j]) for j in range(len(alphas))]
-            else:
-                T_new = [hist[j].push(u[:, j] - start.u[j, :, k]) + start.T[j, :, (k + 1) % N]
-                         for j in range(len(alphas))]
+            T_new = _push(hist, u, start, k, N)
             d = {i: cf[j] * (u[:, j] + T[j]) for j, i in enumerate(asm.layout.frac)}
             umax, umin, usum = np.maximum(umax, u[0]), np.minimum(umin, u[0]), usum + u[0]
             dmax = np.maximum(dmax, np.abs([u[0, j] + T[j][0] for j in range(nf)]))
