@@ -87,6 +87,13 @@ def _resample(Y: np.ndarray, M2: int) -> np.ndarray:
 # products with time-varying samples (Toeplitz plus Hankel in the harmonic index)
 # ---------------------------------------------------------------------------
 
+def _windows(a: np.ndarray, n: int) -> np.ndarray:
+    """Read-only view (..., L - n + 1, n) of the length-n windows of the last axis of ``a`` (length L)."""
+    st = a.strides
+    return np.lib.stride_tricks.as_strided(a, shape=a.shape[:-1] + (a.shape[-1] - n + 1, n),
+                                           strides=st + (st[-1],), writeable=False)
+
+
 def _product_matrix(g: np.ndarray, H: int, out: np.ndarray | None = None, sign: float = 1.0) -> np.ndarray:
     """Matrix (..., N1, N1) of ``Z -> P[g(t) * E Z]`` for samples g (..., M).
 
@@ -103,9 +110,8 @@ def _product_matrix(g: np.ndarray, H: int, out: np.ndarray | None = None, sign: 
         ext[..., :H] = ext[..., :H].conj()
     else:
         ext = (np.fft.fft(g, axis=-1) * (1.0 / M))[..., n % M]
-    win = np.lib.stride_tricks.sliding_window_view
-    hank = win(ext[..., H:], H + 1, axis=-1)                       # gamma_{i+j}
-    toep = win(ext[..., ::-1], H + 1, axis=-1)[..., 2 * H:H - 1 if H else None:-1, :]   # gamma_{i-j}
+    hank = _windows(ext[..., H:], H + 1)                           # gamma_{i+j}
+    toep = _windows(ext[..., ::-1], H + 1)[..., 2 * H:H - 1 if H else None:-1, :]   # gamma_{i-j}
     plus = toep + hank
     minus = toep - hank
     plus[..., 0, :] *= 0.5                                          # the mean row
@@ -119,10 +125,11 @@ def _product_matrix(g: np.ndarray, H: int, out: np.ndarray | None = None, sign: 
         out[..., 0, H + 1:] *= 0.5
         return out
     minus[..., 0, :] *= 0.5
-    out[..., :H + 1, :H + 1] += sign * plus.real
-    out[..., :H + 1, H + 1:] += sign * minus.imag[..., :, 1:]
-    out[..., H + 1:, :H + 1] -= sign * plus.imag[..., 1:, :]
-    out[..., H + 1:, H + 1:] += sign * minus.real[..., 1:, 1:]
+    add, sub = (np.add, np.subtract) if sign > 0 else (np.subtract, np.add)
+    parts = ((out[..., :H + 1, :H + 1], plus.real, add), (out[..., :H + 1, H + 1:], minus.imag[..., :, 1:], add),
+             (out[..., H + 1:, :H + 1], plus.imag[..., 1:, :], sub), (out[..., H + 1:, H + 1:], minus.real[..., 1:, 1:], add))
+    for view, part, op in parts:                                    # out += sign * T, without temporaries
+        op(view, part if abs(sign) == 1.0 else abs(sign) * part, out=view)
     return out
 
 

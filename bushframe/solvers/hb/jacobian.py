@@ -31,9 +31,9 @@ def _varies(v) -> bool:
     return np.ndim(v) == 2 and v.shape[1] > 1
 
 
-def _per_row(v, R: int) -> np.ndarray:
-    """A float or (R, 1) value as (R, 1)."""
-    return np.broadcast_to(np.asarray(v, dtype=float).reshape(-1, 1), (R, 1))
+def _per_row(v, R: int):
+    """A float or (R, 1) value, broadcastable against (R, n)."""
+    return v if np.ndim(v) == 2 else float(v)
 
 
 class _Jacobian:

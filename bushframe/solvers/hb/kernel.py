@@ -60,6 +60,7 @@ class _Kernel:
         self.partial_pos = sorted(set(self.state_u) | set(self.vdep))
         self.fe_pos = {st.fpos[f]: j for j, f in enumerate(st.fe)}
         self.u_entries = [[(l, c) for l, c in enumerate(st.Cu[k]) if c != 0.0] for k in range(nmech)]
+        self.x_moves = [k for k in range(nmech) if st.cx[k] != 0.0]
         self.force_rows = [[(j, c) for j, c in enumerate(st.Dmf[k]) if c != 0.0] for k in range(nmech)]
         self.rz_entries = _nonzero_entries(st.rz_const)
         self.k0_pattern = np.any(prep.K0 != 0.0, axis=0)
@@ -135,7 +136,8 @@ class _Kernel:
         nmech = len(lay.mech)
         # u = Cu z + cx x, v = Cv V (V: node velocities [0, xdot, y_velocity])
         u = np.matmul(st.Cu, z.reshape(self.n_s, R * M)).reshape(nmech, R, M) if self.n_s else np.zeros((nmech, R, M))
-        u += st.cx[:, None, None] * xs
+        for k in self.x_moves:
+            u[k] += st.cx[k] * xs
         V = np.empty((lay.n_mech_nodes, R, M))
         V[0] = 0.0
         V[1] = vs

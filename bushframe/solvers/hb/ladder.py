@@ -22,6 +22,9 @@ from .settings import HBSettings, HBStart
 #: instants per harmonic from which the harmonic check is made even if M has not settled
 _H_CHECK_RATIO = 16
 
+#: the Newton tolerance of a first level, relative to k_tol (see :meth:`_Ladder.tolerance`)
+COARSE_TOL_FRACTION = 0.01
+
 #: refinements: none yet, instants, harmonics, both (the first one of a row), and done
 NONE, REFINE_M, REFINE_H, REFINE_BOTH, DONE = 0, 1, 2, 3, -1
 
@@ -149,7 +152,7 @@ class _Ladder:
         st = self.settings
         if np.any(self.warm[group]) or np.any(self.refined[group]):
             return float(st.newton_tol)
-        return max(float(st.newton_tol), min(float(np.sqrt(st.newton_tol)), 0.01 * float(st.k_tol)))
+        return max(float(st.newton_tol), min(float(np.sqrt(st.newton_tol)), COARSE_TOL_FRACTION * float(st.k_tol)))
 
     def states(self, group: np.ndarray):
         """The start states ``Z`` (n, n_s, 2H+1) and ``Y`` (n, M, m) of the rows ``group`` (one level)."""

@@ -96,13 +96,12 @@ class _Newton:
         """``dY = -(G_r + G_z dz + G_d dd)`` (R, M, m) from the sparse eliminated partials ``G``."""
         structure = self.structure
         n_s, m, R = structure.n_s, structure.m, rows.R
+        nfe = len(structure.fe)
+        coef = dZ if not nfe else np.concatenate(
+            [dZ, self.frac_coefficients(rows, dZ, H, sel=structure.fe, with_x=False)], axis=1)
+        samples = _synth(coef, M)                                 # (R, n_s + nfe, M): dz, then dd
         cols = {0: 1.0}
-        if n_s:
-            dz = _synth(dZ, M)                                       # (R, n_s, M)
-            cols.update({1 + l: dz[:, l] for l in range(n_s)})
-        if len(structure.fe):
-            dd = self.frac_inputs(rows, dZ, H, M, sel=structure.fe, with_x=False)
-            cols.update({1 + n_s + j: dd[:, j] for j in range(len(structure.fe))})
+        cols.update({1 + j: samples[:, j] for j in range(n_s + nfe)})
         dY = np.zeros((m, R, M))
         for (i, j), v in G.items():
             if j == 0:

@@ -42,13 +42,18 @@ class _Residual:
 
     def frac_inputs(self, rows: _Rows, Z: np.ndarray, H: int, M: int, sel=None, with_x: bool = True):
         """Samples (R, n, M) of ``D^alpha u`` of fractional elements ``sel`` (default all)."""
+        return _synth(self.frac_coefficients(rows, Z, H, sel, with_x), M)
+
+    def frac_coefficients(self, rows: _Rows, Z: np.ndarray, H: int, sel=None, with_x: bool = True):
+        """Fourier coefficients (R, n, 2H+1) of ``D^alpha u`` of fractional elements ``sel`` (default all)."""
         structure = self.structure
-        sel = np.arange(structure.nf) if sel is None else np.asarray(sel, dtype=int)
-        U = np.matmul(structure.Cf[sel], Z)                   # (R, n, 2H+1)
+        key = None if sel is None else tuple(int(f) for f in sel)
+        Cf, cxf, idx = structure.frac_maps(key)
+        U = np.matmul(Cf, Z)                                  # (R, n, 2H+1)
         if with_x:
-            U[:, :, H + 1] += structure.cxf[sel][None, :] * (0.5 * rows.amp[:, None])
-        mc, ms = rows.memo(("frac", H, tuple(sel.tolist())), lambda: _frac_coeffs(rows.omega, rows.alpha[:, sel], H))
-        return _synth(_frac_apply(U, mc, ms), M)
+            U[:, :, H + 1] += cxf[None, :] * (0.5 * rows.amp[:, None])
+        mc, ms = rows.memo(("frac", H, key), lambda: _frac_coeffs(rows.omega, rows.alpha[:, idx], H))
+        return _frac_apply(U, mc, ms)
 
     def compliance_volume(self, P: Prepared, k: int, s: np.ndarray, s0: np.ndarray):
         """``W = int_{s0}^{s} C`` [m^3] and ``C(s)`` [m^5/N] of compliance k (Gauss-Legendre)."""

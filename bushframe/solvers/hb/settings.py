@@ -17,7 +17,9 @@ class HBSettings(SolverSettings):
     Parameters
     ----------
     harmonics : int
-        Harmonics ``H`` of the first attempt.
+        Harmonics ``H`` of the first attempt (default 5; the first
+        refinement doubles them: IV-1's default sweep is reported at
+        ``H = 10``, ``M = 80`` for most points).
     max_harmonics : int
         Largest ``H``.
     k_tol : float
@@ -31,7 +33,10 @@ class HBSettings(SolverSettings):
         Newton iterations per refinement level.
     samples_per_harmonic : int
         Instants of the first level, ``M0 = samples_per_harmonic * H``
-        (at least ``2H + 2``); 4 controls aliasing.
+        (at least ``2H + 2``), kept as harmonics are refined. 8 resolves the
+        quadrature of sharp element laws (the friction ``mu tanh(sigma v)``
+        of IV-1) well enough that the first refinement, ``H`` and ``M``
+        doubled together, usually settles ``K``.
     max_samples : int
         Largest number of instants ``M`` per period.
     dense_max : int
@@ -77,14 +82,14 @@ class HBSettings(SolverSettings):
     (``K`` NaN, reason set; the last value is in ``diagnostics["K_last"]``).
     """
 
-    harmonics: int = setting(8, "harmonics H of the first attempt", ge=1, le=4096)
+    harmonics: int = setting(5, "harmonics H of the first attempt", ge=1, le=4096)
     max_harmonics: int = setting(128, "largest number of harmonics H", ge=1, le=4096)
     k_tol: float = setting(1e-3, "relative change of K between refinements below which a row is resolved",
                            gt=0.0, lt=1.0)
     newton_tol: float = setting(1e-9, "Newton tolerance on the unknowns, relative to their oscillation", gt=0.0,
                                 lt=1.0)
     max_iterations: int = setting(40, "Newton iterations per refinement level", ge=1, le=10000)
-    samples_per_harmonic: int = setting(4, "instants per harmonic of the first level", ge=2, le=1024)
+    samples_per_harmonic: int = setting(8, "instants per harmonic of the first level", ge=2, le=1024)
     max_samples: int = setting(4096, "largest number of instants M per period", ge=4, le=1 << 20)
     dense_max: int = setting(256, "largest Newton system solved by dense LU (GMRES above)", ge=1)
     continuation: bool = setting(True, "retry failed rows by continuation in frequency")

@@ -49,6 +49,15 @@ class _Structure:
         self.is_com[asm.layout.z_com_pressure] = True
         self.zint = dict(asm.layout.z_internal)
         self.invariants = self._find_invariants()
+        self._frac_maps: dict = {}
+
+    def frac_maps(self, sel: tuple | None):
+        """``(Cf, cxf, indices)`` of the fractional elements ``sel`` (None: all), cached."""
+        got = self._frac_maps.get(sel)
+        if got is None:
+            idx = np.arange(self.nf) if sel is None else np.asarray(sel, dtype=int)
+            got = self._frac_maps[sel] = (np.ascontiguousarray(self.Cf[idx]), self.cxf[idx], idx)
+        return got
 
     def _find_invariants(self) -> list[dict]:
         """Volume balances of closed incompressible hydraulic regions.
