@@ -2,15 +2,28 @@
 
 The target case is model IV-1 (cubic chamber springs, tanh friction with
 ``sigma = 1000 s/m``, turbulent track) over the default sweep, 4 amplitudes
-(0.1, 0.5, 1, 2 mm) x 50 frequencies (1..50 Hz), all 200 rows in one call of
-:func:`bushframe.solvers.hb.solve_hb` with the default settings
-(``k_tol = 1e-5``). Looser tolerances (1e-4, used by the fitter, and 1e-3)
-and the linear model II show how the cost splits between the nonlinear
-resolution and the fixed work. ``test_iv1_warm_start`` times the rows of a
-finite-difference Jacobian: every parameter 0.2 % up, solved cold (full
-refinement ladder) and warm-started from the base solution at its (H, M)
-without refinement (``solve_hb(start=..., refine=False)``), as the fitter
-does. Run::
+(0.1, 0.5, 1, 2 mm) x 50 frequencies (1..50 Hz).
+
+* ``test_iv1_against_the_yardstick``: the generic solver as the CLI calls it
+  (``bushframe.sweep.run(..., method="hb")`` with the default settings, so
+  with every diagnostic the CLI reports: minimum pressure, harmonic ratios
+  and the friction element's ``diagnose``) against the plain-numpy HB written
+  for IV-1 alone (``hb_numpy_iv1.py``: exact Jacobian, ``H = 11``,
+  ``M = 128``, no adaptivity), both with one BLAS thread (the generic
+  solver's default, ``HBSettings.blas_threads``) and the yardstick also with
+  the library's default threads. ``extra_info`` holds the largest relative
+  difference of ``K`` from a converged reference (the yardstick at
+  ``H = 128``, ``M = 4096``, which agrees with the generic solver at
+  ``k_tol = 1e-8``; both checked in the session fixture).
+* ``test_iv1_growth_rows``: 10, 100, 1,000 and 10,000 rows (the default grid
+  repeated with the friction level ``mu_c`` spread by +-20 %), default settings.
+* ``test_iv1_growth_harmonics``: one Newton solve at fixed ``H`` (``M = 8 H``)
+  from the linear response for the 200 rows: dense LU up to ``dense_max``
+  unknowns, GMRES above.
+* tolerances 1e-5 / 1e-4 (the fitter's) / 1e-3 (default), the linear model II,
+  warm-started Jacobian rows and batches in parts, as before.
+
+Run::
 
     python -m pytest benchmarks/bench_hb.py --benchmark-enable -q
     python -m pytest benchmarks/bench_hb.py --benchmark-enable -q --benchmark-timer time.process_time
@@ -19,19 +32,24 @@ The second form reports CPU time of the benchmark process (less sensitive
 to other load on a shared machine); ``extra_info`` holds both CPU
 (``seconds``) and wall-clock (``wall_seconds``) time of every round, the
 harmonic counts and instants the rows needed, and the Newton iterations.
+``python benchmarks/bench_hb.py RESULT.json`` prints the ratios of a run.
 """
 from __future__ import annotations
 
+import json
+import sys
 import time
 
 import numpy as np
 import pytest
 
 from bushframe.solvers.hb import HBSettings, solve_hb
+from bushframe.solvers.hb.linalg import _blas_threads
 
-from conftest import AMPLITUDES, FREQUENCIES
+from conftest import AMPLITUDES, FREQUENCIES, MODEL_DEFS
+from hb_numpy_iv1 import iv1_parameters, solve_iv1
 
-__all__ = ["run_hb"]
+__all__ = ["run_hb", "summarize"]
 
 
 def run_hb(benchmark, asm, prep, f, a, settings, rounds=3):
@@ -60,11 +78,139 @@ def run_hb(benchmark, asm, prep, f, a, settings, rounds=3):
     return r
 
 
-@pytest.mark.parametrize("k_tol", [1e-5, 1e-4, 1e-3], ids=["default-1e-5", "1e-4", "1e-3"])
+def _timed(benchmark, fn, rounds):
+    """Benchmark ``fn()`` over ``rounds`` rounds (one warm-up); the last result, the best CPU and wall times."""
+    out = {"cpu": [], "wall": []}
+
+    def once():
+        t0, c0 = time.perf_counter(), time.process_time()
+        out["r"] = fn()
+        out["wall"].append(time.perf_counter() - t0)
+        out["cpu"].append(time.process_time() - c0)
+
+    benchmark.pedantic(once, rounds=rounds, iterations=1, warmup_rounds=1)
+    return out["r"], min(out["cpu"]), min(out["wall"])
+
+
+@pytest.fixture(scope="session")
+def iv1_reference():
+    """Converged K of the default IV-1 sweep: the yardstick at H = 128, M = 4096, checked against the
+    generic solver at k_tol = 1e-8 (rows it resolves)."""
+    from bushframe.model import load_model  # noqa: PLC0415
+    from bushframe.sweep import run  # noqa: PLC0415
+
+    amp = np.repeat(AMPLITUDES, len(FREQUENCIES))
+    freq = np.tile(FREQUENCIES, len(AMPLITUDES))
+    par = iv1_parameters(MODEL_DEFS / "IV-1.yaml", amp)
+    ref = solve_iv1(par, freq, amp, H=128, M=4096)
+    assert ref.converged.all()
+    tight = run(load_model(MODEL_DEFS / "IV-1.yaml"), AMPLITUDES, FREQUENCIES, "hb", HBSettings(k_tol=1e-8))
+    ok = tight.converged
+    agree = float(np.max(np.abs(tight.K[ok] / ref.K[ok] - 1)))
+    assert ok.sum() >= 100 and agree < 1e-6
+    return {"K": ref.K, "generic_tight_vs_yardstick": agree, "generic_tight_rows": int(ok.sum())}
+
+
+@pytest.mark.parametrize("variant", ["generic-cli", "yardstick-1thread", "yardstick-default-threads"])
+def test_iv1_against_the_yardstick(benchmark, shared_results, iv1_reference, variant):
+    """The default IV-1 sweep: generic HB with all diagnostics vs the plain-numpy yardstick (same run)."""
+    from bushframe.model import load_model  # noqa: PLC0415
+    from bushframe.sweep import default_settings, run  # noqa: PLC0415
+
+    benchmark.group = "HB, IV-1 default sweep 4 x 50: generic vs plain-numpy yardstick"
+    amp = np.repeat(AMPLITUDES, len(FREQUENCIES))
+    freq = np.tile(FREQUENCIES, len(AMPLITUDES))
+    if variant == "generic-cli":
+        model = load_model(MODEL_DEFS / "IV-1.yaml")
+        st = default_settings(model, "hb")
+        r, cpu, wall = _timed(benchmark, lambda: run(model, AMPLITUDES, FREQUENCIES, "hb", st), rounds=7)
+        K = r.K
+        diag = r.diagnostics
+        assert "friction_max_sigma_v" in diag and np.all(np.isfinite(diag["friction_max_sigma_v"]))
+        assert np.all(np.isfinite(diag["min_pressure_pa"])) and np.all(np.isfinite(diag["harmonic_ratio_2_5"]))
+        benchmark.extra_info.update(harmonics=_hist(diag["harmonics"]), samples=_hist(diag["samples"]),
+                                    newton_iterations_total=int(np.sum(diag["iterations"])))
+    else:
+        par = iv1_parameters(MODEL_DEFS / "IV-1.yaml", amp)
+        if variant == "yardstick-1thread":
+            def fn():
+                with _blas_threads(1):
+                    return solve_iv1(par, freq, amp)
+        else:
+            def fn():
+                return solve_iv1(par, freq, amp)
+        r, cpu, wall = _timed(benchmark, fn, rounds=7)
+        K = r.K
+        benchmark.extra_info.update(newton_iterations_max=int(r.iterations.max()))
+    assert np.all(np.isfinite(K))
+    err = np.abs(K / iv1_reference["K"] - 1)
+    benchmark.extra_info.update(seconds=cpu, wall_seconds=wall, rows=int(len(K)),
+                                max_rel_error_vs_converged=float(err.max()),
+                                median_rel_error_vs_converged=float(np.median(err)),
+                                generic_tight_vs_yardstick=iv1_reference["generic_tight_vs_yardstick"])
+    shared_results[("yardstick", variant)] = (cpu, wall)
+    if variant == "generic-cli":
+        assert err.max() < 5e-4
+
+
+def _hist(v):
+    u, c = np.unique(v, return_counts=True)
+    return {int(k): int(n) for k, n in zip(u, c)}
+
+
+@pytest.mark.parametrize("rows", [10, 100, 1000, 10000])
+def test_iv1_growth_rows(benchmark, rows):
+    """Default settings; the 200-point grid repeated (mu_c spread by +-20 %) or cut to ``rows``."""
+    from bushframe.model import load_model  # noqa: PLC0415
+
+    benchmark.group = "HB, IV-1, growth with the number of rows"
+    m = load_model(MODEL_DEFS / "IV-1.yaml")
+    asm = m.assembly()
+    rng = np.random.default_rng(0)
+    amp = np.resize(np.repeat(AMPLITUDES, len(FREQUENCIES)), rows)
+    freq = np.resize(np.tile(FREQUENCIES, len(AMPLITUDES)), rows)
+    vals = m.parameters.evaluate(amp)
+    vals["mu_c"] = vals["mu_c"] * (1 + 0.2 * rng.uniform(-1, 1, rows))
+    prep = asm.prepare(vals, rows)
+    r, cpu, wall = _timed(benchmark, lambda: solve_hb(asm, prep, freq, amp, HBSettings()),
+                          rounds=3 if rows <= 1000 else 1)
+    assert r.converged.all()
+    benchmark.extra_info.update(rows=rows, seconds=cpu, wall_seconds=wall, ms_per_row=1e3 * cpu / rows,
+                                harmonics=_hist(r.diagnostics["harmonics"]))
+
+
+@pytest.mark.parametrize("H", [5, 10, 20, 40, 80])
+def test_iv1_growth_harmonics(benchmark, batch, H):
+    """One Newton solve at fixed (H, M = 8 H) from the linear response, the 200 rows of the default sweep."""
+    from bushframe.solvers.hb.machinery import _HB  # noqa: PLC0415
+    from bushframe.solvers.hb.structure import _Rows  # noqa: PLC0415
+
+    benchmark.group = "HB, IV-1 200 rows, growth with H (one Newton solve, M = 8 H)"
+    asm, prep, f, a = batch("IV-1", AMPLITUDES, FREQUENCIES)
+    st = HBSettings()
+    M = 8 * H
+
+    def solve():
+        hb = _HB(asm, st)
+        hb.use_block_plan(prep)
+        rows = _Rows(hb.structure, prep, 2 * np.pi * f, a, asm.rest_state(prep), asm.rest_unknowns(prep))
+        Z, Y = hb.linear_start(rows, H, M)
+        with _blas_threads(st.blas_threads), np.errstate(all="ignore"):
+            return hb.newton(rows, Z, Y, H, st.max_iterations)
+
+    out, cpu, wall = _timed(benchmark, solve, rounds=3 if H <= 20 else 1)
+    ok, its = out[2], out[3]
+    n = asm.layout.n_states * (2 * H + 1)
+    benchmark.extra_info.update(H=H, M=M, unknowns=n, dense=n <= st.dense_max, seconds=cpu, wall_seconds=wall,
+                                converged=int(ok.sum()), iterations_max=int(its.max()))
+    assert ok.all()
+
+
+@pytest.mark.parametrize("k_tol", [1e-5, 1e-4, 1e-3], ids=["1e-5", "1e-4", "default-1e-3"])
 def test_iv1_default_sweep(benchmark, batch, k_tol):
     benchmark.group = "HB, IV-1, 4 x 50 points"
     asm, prep, f, a = batch("IV-1", AMPLITUDES, FREQUENCIES)
-    r = run_hb(benchmark, asm, prep, f, a, HBSettings(k_tol=k_tol), rounds=3 if k_tol == 1e-5 else 2)
+    r = run_hb(benchmark, asm, prep, f, a, HBSettings(k_tol=k_tol), rounds=3)
     assert r.converged.all()
     assert np.all(r.diagnostics["k_change"] < k_tol)
 
@@ -141,3 +287,41 @@ def test_iv1_parts(benchmark, batch, batch_rows):
     prep = m.assembly().prepare(vals, a.size)
     r = run_hb(benchmark, m.assembly(), prep, f, a, HBSettings(k_tol=1e-4, batch_rows=batch_rows), rounds=1)
     assert r.converged.all()
+
+
+# ---------------------------------------------------------------------------
+# summary of a --benchmark-json file
+# ---------------------------------------------------------------------------
+
+def summarize(path: str, out=sys.stdout) -> dict:
+    """Print the yardstick comparison, the growth tables and the ratios of one benchmark run."""
+    data = json.load(open(path))
+    by = {b["name"]: b["extra_info"] for b in data["benchmarks"]}
+    res = {}
+    g = by.get("test_iv1_against_the_yardstick[generic-cli]")
+    for v in ("generic-cli", "yardstick-1thread", "yardstick-default-threads"):
+        e = by.get(f"test_iv1_against_the_yardstick[{v}]")
+        if e:
+            print(f"{v:28s} cpu {e['seconds']:.3f} s  wall {e['wall_seconds']:.3f} s  max err "
+                  f"{e['max_rel_error_vs_converged']:.2e}  median {e['median_rel_error_vs_converged']:.2e}", file=out)
+            if g and v != "generic-cli":
+                res[f"generic / {v} (cpu)"] = g["seconds"] / e["seconds"]
+                res[f"generic / {v} (wall)"] = g["wall_seconds"] / e["wall_seconds"]
+    for rows in (10, 100, 1000, 10000):
+        e = by.get(f"test_iv1_growth_rows[{rows}]")
+        if e:
+            print(f"rows {rows:6d}: cpu {e['seconds']:8.3f} s  wall {e['wall_seconds']:8.3f} s  "
+                  f"{e['ms_per_row']:.3f} ms/row", file=out)
+    for H in (5, 10, 20, 40, 80):
+        e = by.get(f"test_iv1_growth_harmonics[{H}]")
+        if e:
+            print(f"H {H:3d} (M {e['M']:4d}, {e['unknowns']:4d} unknowns, {'dense' if e['dense'] else 'GMRES'}): "
+                  f"cpu {e['seconds']:8.3f} s  wall {e['wall_seconds']:8.3f} s  iterations {e['iterations_max']}",
+                  file=out)
+    for k, v in res.items():
+        print(f"{k:45s} {v:8.2f}", file=out)
+    return res
+
+
+if __name__ == "__main__":
+    summarize(sys.argv[1] if len(sys.argv) > 1 else "benchmarks/results/hb.json")

@@ -111,6 +111,40 @@ def test_iv1_default_sweep_baseline(benchmark, batch):
 
 
 # ---------------------------------------------------------------------------
+# the periodic start against the start from rest, default settings (N_h = 512)
+# ---------------------------------------------------------------------------
+
+@pytest.fixture(scope="session")
+def iv1_rk4gl_reference(batch):
+    """The RK4/GL steady state of the default IV-1 sweep at N_h = 512 to tolerance 1e-7 (the same
+    discretisation; rows marched until two periods agree to 1e-7), from the periodic start."""
+    asm, prep, f, a = batch("IV-1")
+    r = solve_rk4gl(asm, prep, f, a, RK4GLSettings(tolerance=1e-7, max_periods=1000))
+    assert r.converged.all()
+    return r
+
+
+@pytest.mark.parametrize("start", ["rest", "periodic"])
+def test_iv1_default_sweep_start(benchmark, batch, shared_results, iv1_rk4gl_reference, start):
+    """The default sweep with the default settings (N_h = 512, tolerance 1e-3), from rest and periodic."""
+    benchmark.group = "IV-1 default sweep 4 x 50 points, default settings (N_h = 512): start"
+    asm, prep, f, a = batch("IV-1")
+    r = _run(benchmark, solve_rk4gl, asm, prep, f, a, RK4GLSettings(start=start))
+    assert r.converged.all()
+    ref = iv1_rk4gl_reference.K
+    err = np.abs(r.K / ref - 1)
+    dphi = np.abs(np.degrees(np.angle(r.K)) - np.degrees(np.angle(ref)))
+    benchmark.extra_info.update(start=start, max_rel_error_vs_steady_state=float(err.max()),
+                                median_rel_error_vs_steady_state=float(np.median(err)),
+                                max_loss_angle_error_deg=float(dphi.max()),
+                                reference_periods_max=int(iv1_rk4gl_reference.diagnostics["periods"].max()))
+    shared_results[("start", start)] = r
+    other = shared_results.get(("start", "rest"))
+    if start == "periodic" and other is not None:
+        benchmark.extra_info["max_rel_diff_vs_rest"] = float(np.max(np.abs(r.K / other.K - 1)))
+
+
+# ---------------------------------------------------------------------------
 # growth with N_h and with the number of frequencies (fast solver)
 # ---------------------------------------------------------------------------
 
@@ -169,6 +203,14 @@ def summarize(path: str, out=sys.stdout) -> dict:
     if fn and ff:
         res["sweep newton / fast"] = fn["seconds"] / ff["seconds"]
         res["per-step newton / fast"] = fn["ms_per_step"] / ff["ms_per_step"]
+    sr, sp = by.get("test_iv1_default_sweep_start[rest]"), by.get("test_iv1_default_sweep_start[periodic]")
+    if sr and sp:
+        res["default sweep rest / periodic (cpu)"] = sr["seconds"] / sp["seconds"]
+        res["default sweep rest / periodic (wall)"] = sr["wall_seconds"] / sp["wall_seconds"]
+        for name, e in (("rest", sr), ("periodic", sp)):
+            print(f"start {name:9s}: max |K/K_ss - 1| {e['max_rel_error_vs_steady_state']:.2e}, median "
+                  f"{e['median_rel_error_vs_steady_state']:.2e}, loss angle {e['max_loss_angle_error_deg']:.3f} deg, "
+                  f"periods max {e['periods_max']}, mean {e['periods_mean']:.1f}", file=out)
     iin, iif = by.get("test_ii_default_sweep[newton]"), by.get("test_ii_default_sweep[fast]")
     if iin and iif:
         res["II sweep newton / fast"] = iin["seconds"] / iif["seconds"]

@@ -29,9 +29,13 @@ from pathlib import Path
 
 import numpy as np
 
+from typing import TYPE_CHECKING
+
 from . import __version__
 from .errors import InputError
-from .sweep import SweepResult
+
+if TYPE_CHECKING:  # annotations only: writing a table needs no solver machinery
+    from .sweep import SweepResult
 
 __all__ = ["jsonable", "CSV_COLUMNS", "FORMATS", "atomic_write", "stiffness_csv_text", "stiffness_json_text",
            "stiffness_rows", "write_results", "write_partial", "clear_partial", "partial_paths",
@@ -192,17 +196,24 @@ def run_record(res: SweepResult, model, extra: dict | None = None) -> dict:
 
     Only computed rows are listed (all of them for a complete sweep).
     """
+    B = len(res.K)
+    # every per-row diagnostic as plain JSON data once (not value by value)
+    cols: dict = {}
+    for k, v in res.diagnostics.items():
+        if v is None:
+            continue
+        if isinstance(v, dict):
+            cols[k] = {kk: jsonable(vv) for kk, vv in v.items() if isinstance(vv, np.ndarray) and len(vv) == B}
+        elif isinstance(v, np.ndarray) and v.ndim >= 1 and len(v) == B:
+            cols[k] = jsonable(v)
+    amp_mm = jsonable(res.amplitude_pp_m * 1e3)
+    freq = jsonable(np.asarray(res.frequency_hz, dtype=float))
+    conv = [bool(c) for c in res.converged]
     points = []
     for i in res.done_rows:
-        pt = {"amplitude_pp_mm": float(res.amplitude_pp_m[i] * 1e3), "frequency_hz": float(res.frequency_hz[i]),
-              "converged": bool(res.converged[i])}
-        for k, v in res.diagnostics.items():
-            if v is None:
-                continue
-            if isinstance(v, dict):
-                pt[k] = {kk: vv[i] for kk, vv in v.items() if isinstance(vv, np.ndarray) and len(vv) == len(res.K)}
-            elif isinstance(v, np.ndarray) and v.ndim >= 1 and len(v) == len(res.K):
-                pt[k] = v[i]
+        pt = {"amplitude_pp_mm": amp_mm[i], "frequency_hz": freq[i], "converged": conv[i]}
+        for k, col in cols.items():
+            pt[k] = {kk: vv[i] for kk, vv in col.items()} if isinstance(col, dict) else col[i]
         points.append(pt)
     warn = [{"kind": k, "points": n, "example": m} for k, n, m in res.warning_summary()]
     rec = {

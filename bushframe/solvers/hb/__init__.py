@@ -39,25 +39,34 @@ block-triangular order of :meth:`Assembly.block_plan
 <bushframe.assembler.Assembly.block_plan>`, dense LU where that fails), and
 the state Jacobian ``D P diag(g') E - P diag(h_z) E - P diag(h_d) E Lambda``
 is assembled from the DFT of the partials (Toeplitz-plus-Hankel blocks in the
-harmonic index) and solved batched by dense LU over all rows; above
-``dense_max`` unknowns it is applied matrix-free inside GMRES, preconditioned
-by the exact Jacobian of the lower harmonics. A backtracking line search on a
-scaled residual keeps the iteration robust.
+harmonic index; partials constant over the period give scaled identities)
+and solved batched by dense LU over all rows; above ``dense_max`` unknowns
+it is applied matrix-free inside GMRES, preconditioned by the exact
+Jacobian of the lower harmonics. A backtracking line search on a scaled
+residual keeps the iteration robust. For networks with a block plan and no
+internal element states the equations are evaluated by
+:class:`~bushframe.solvers.hb.kernel._Kernel` in an instants-last layout,
+with the eliminated partials kept sparse.
 
 Resolution
 ----------
 Two resolutions are adapted per row until ``K`` settles to ``k_tol``
 (relative change between consecutive refinements): the harmonic count ``H``
 and the number of instants ``M``. A sharp law such as the friction
-``mu tanh(sigma v)`` with ``sigma = 1000 s/m`` leaves the states smooth
-(``H = 8..16`` resolves IV-1 to about 1e-7 at 2 mm) but makes the DFT
-quadrature of the element laws converge slowly until the instants resolve
-the ``tanh`` width (about ``4 sigma |v|_max`` instants per period); refining
-``M`` at fixed ``H`` costs ``O(M)`` instead of the ``O(H^3)`` of more
-harmonics. From ``(H0, M0 = samples_per_harmonic * H0)``, ``M`` is doubled
-until ``K`` settles (or ``M >= 16 H``, where aliasing no longer masks the
-harmonic check), then ``H`` is doubled (keeping ``M >= samples_per_harmonic *
-H``) until ``K`` settles, then ``M`` again until it settles.
+``mu tanh(sigma v)`` with ``sigma = 1000 s/m`` leaves the states smooth but
+makes the DFT quadrature of the element laws converge slowly until the
+instants resolve the ``tanh`` width (about ``4 sigma |v|_max`` instants per
+period); refining ``M`` at fixed ``H`` costs ``O(M)`` instead of the
+``O(H^3)`` of more harmonics. From ``(H0, M0 = samples_per_harmonic * H0)``
+the first refinement doubles ``H`` and ``M`` together (``K`` changing by
+less than ``k_tol`` resolves both: the common case, two levels per row); a
+row whose ``K`` still moves is refined in ``M`` until it settles (or
+``M >= 16 H``, where aliasing no longer masks the harmonic check), then in
+``H`` (keeping ``M >= samples_per_harmonic * H``), then in ``M`` again
+(:mod:`~bushframe.solvers.hb.ladder`). Each finer level starts from the
+coarser solution embedded there (about two Newton iterations); the first
+level, which a refinement always follows, only needs ``K`` well below
+``k_tol`` and uses the Newton tolerance ``min(sqrt(newton_tol), k_tol/100)``.
 
 All rows start from the linearised network's response
 (:meth:`Assembly.transfer_matrix <bushframe.assembler.Assembly.transfer_matrix>`)
