@@ -404,3 +404,63 @@ def test_batch_is_solved_in_parts_with_the_same_result():
     assert done[:14].all() and not done[-1] and p.K.shape == (20,)
     np.testing.assert_allclose(p.K[done], whole.K[done], rtol=1e-9)
     assert np.isnan(p.K[~done]).all() and not p.converged[~done].any()
+
+
+# ---------------------------------------------------------------------------
+# the instants-last kernel and the element diagnostics
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["I", "II", "III", "IV-0", "IV-1", "IV-2"])
+def test_kernel_equals_the_assembler_instant_by_instant(name):
+    """The kernel's residuals, eliminated partials and Jacobian equal the path through Assembly.evaluate."""
+    from bushframe.solvers.hb.machinery import _HB
+    from bushframe.solvers.hb.structure import _Rows
+
+    model = load_model(MODEL_DEFS / f"{name}.yaml")
+    asm, prep, freq, amp = _batch(model, amps=np.array([1e-4, 2e-3]), freqs=np.array([1.0, 13.0, 40.0]))
+    hb = _HB(asm, HBSettings())
+    hb.use_block_plan(prep)
+    assert hb.kernel is not None
+    H, M = 6, 32
+    rows = _Rows(hb.structure, prep, 2 * np.pi * freq, amp, asm.rest_state(prep),
+                 asm.rest_unknowns(prep) if hb.structure.m else np.zeros((len(freq), 0)))
+    Z, Y = hb.linear_start(rows, H, M)
+    rng = np.random.default_rng(0)                       # away from any solution
+    Z = Z * (1 + 0.3 * rng.standard_normal(Z.shape))
+    Y = Y * (1 + 0.1 * rng.standard_normal(Y.shape))
+    r_kernel, r_generic = rows.take(np.arange(rows.R)), rows.take(np.arange(rows.R))
+    ek = hb.evaluate(r_kernel, Z, Y, H, jac=True)
+    kernel, hb.kernel = hb.kernel, None
+    eg = hb.evaluate(r_generic, Z, Y, H, jac=True)
+    hb.kernel = kernel
+    for key in ("Rs", "r", "FT", "Pmin", "phi", "Reff", "Gt", "J"):
+        a, b = np.asarray(ek[key]), np.asarray(eg[key])
+        assert a.shape == b.shape, key
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * max(np.max(np.abs(b)), 1e-300), err_msg=key)
+    np.testing.assert_allclose(r_kernel.rscale, r_generic.rscale, rtol=1e-12)
+
+
+def test_element_diagnostics_are_those_of_the_reported_solution():
+    """The friction's max |sigma v| equals the one of the final state's own instants (no second solve)."""
+    from bushframe.solvers.hb.machinery import _HB
+    from bushframe.solvers.hb.structure import _Rows
+
+    model = _iv1()
+    asm, prep, freq, amp = _batch(model, amps=np.array([1e-4, 2e-3]), freqs=np.array([2.0, 12.0, 45.0]))
+    res = solve_hb(asm, prep, freq, amp, HBSettings())
+    assert res.converged.all()
+    got = res.element_diagnostics["wall1_friction"]["friction_max_sigma_v"]
+    hb = _HB(asm, HBSettings())
+    hb.use_block_plan(prep)
+    i = next(k for k, e in enumerate(asm.network.elements) if e.name == "wall1_friction")
+    sigma = prep.eparams[i]["sigma"]
+    for b in range(prep.B):
+        Zb, Yb = res.state.Z[b], res.state.Y[b]
+        H = (Zb.shape[-1] - 1) // 2
+        one = prep.take(np.array([b]))
+        rows = _Rows(hb.structure, one, 2 * np.pi * freq[b:b + 1], amp[b:b + 1], asm.rest_state(one),
+                     asm.rest_unknowns(one))
+        hb.linear_start(rows, H, Yb.shape[0])
+        ev = hb.evaluate(rows, Zb[None], Yb[None], H, jac=True)
+        v = hb.element_signals(ev)[i]["v"]
+        assert got[b] == pytest.approx(np.max(np.abs(sigma[b] * v)), rel=1e-12)
