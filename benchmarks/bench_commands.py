@@ -133,6 +133,8 @@ def summarize(path: str, out=sys.stdout) -> None:
     data = json.load(open(path))
     for b in data["benchmarks"]:
         e = b["extra_info"]
+        if "wall_best" not in e:
+            continue
         what = e.get("command", b["name"])
         cpu = f"  cpu best {e['cpu_best']:.3f} s  median {e['cpu_median']:.3f} s" if "cpu_best" in e else ""
         print(f"{what:110s} wall best {e['wall_best']:.3f} s  median {e['wall_median']:.3f} s{cpu}", file=out)

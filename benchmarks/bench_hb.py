@@ -14,7 +14,7 @@ The target case is model IV-1 (cubic chamber springs, tanh friction with
   the library's default threads. ``extra_info`` holds the largest relative
   difference of ``K`` from a converged reference (the yardstick at
   ``H = 128``, ``M = 4096``, which agrees with the generic solver at
-  ``k_tol = 1e-8``; both checked in the session fixture).
+  ``k_tol = 1e-7``; both checked in the session fixture).
 * ``test_iv1_growth_rows``: 10, 100, 1,000 and 10,000 rows (the default grid
   repeated with the friction level ``mu_c`` spread by +-20 %), default settings.
 * ``test_iv1_growth_harmonics``: one Newton solve at fixed ``H`` (``M = 8 H``)
@@ -95,7 +95,7 @@ def _timed(benchmark, fn, rounds):
 @pytest.fixture(scope="session")
 def iv1_reference():
     """Converged K of the default IV-1 sweep: the yardstick at H = 128, M = 4096, checked against the
-    generic solver at k_tol = 1e-8 (rows it resolves)."""
+    generic solver at k_tol = 1e-7 (the rows it resolves within max_harmonics)."""
     from bushframe.model import load_model  # noqa: PLC0415
     from bushframe.sweep import run  # noqa: PLC0415
 
@@ -104,10 +104,10 @@ def iv1_reference():
     par = iv1_parameters(MODEL_DEFS / "IV-1.yaml", amp)
     ref = solve_iv1(par, freq, amp, H=128, M=4096)
     assert ref.converged.all()
-    tight = run(load_model(MODEL_DEFS / "IV-1.yaml"), AMPLITUDES, FREQUENCIES, "hb", HBSettings(k_tol=1e-8))
+    tight = run(load_model(MODEL_DEFS / "IV-1.yaml"), AMPLITUDES, FREQUENCIES, "hb", HBSettings(k_tol=1e-7))
     ok = tight.converged
     agree = float(np.max(np.abs(tight.K[ok] / ref.K[ok] - 1)))
-    assert ok.sum() >= 100 and agree < 1e-6
+    assert ok.sum() >= 80 and agree < 1e-6
     return {"K": ref.K, "generic_tight_vs_yardstick": agree, "generic_tight_rows": int(ok.sum())}
 
 

@@ -182,7 +182,7 @@ def test_ii_default_sweep(benchmark, batch, variant):
 def summarize(path: str, out=sys.stdout) -> dict:
     """Print absolute times and the ratios of one benchmark run."""
     data = json.load(open(path))
-    by = {b["name"]: b["extra_info"] for b in data["benchmarks"]}
+    by = {b["name"]: b["extra_info"] for b in data["benchmarks"] if "steps" in b["extra_info"]}
     for name, e in by.items():
         print(f"{name:50s} {e['seconds']:9.2f} s cpu {e['wall_seconds']:9.2f} s wall  {e['steps']:6d} steps  {e['ms_per_step']:7.3f} ms/step  "
               f"{e['us_per_row_step']:8.2f} us/row-step  rows {e['rows']}", file=out)

@@ -21,6 +21,7 @@ the steps of ``run`` in :mod:`bushframe.cli_run`, and the ``fit`` and
 """
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 from typing import List, Optional
@@ -106,20 +107,25 @@ def run(
       bushframe run model_defs/II.yaml --amplitudes 0.1 --freqs 1:50:0.5 --set eta_c=3e4
       bushframe run model_defs/IV-1.yaml --set 'mu_c=8 N' --points-per-period 256 --format json
     """
-    from .output import clear_partial  # noqa: PLC0415
+    from .plot_worker import PlotWorker  # noqa: PLC0415
 
-    with guard(verbose):
-        n_jobs = cli_run.check_run_options(fmt, method, jobs)
-        flags = {"--points-per-period": points_per_period, "--tolerance": tolerance, "--max-periods": max_periods,
-                 "--history": history}
-        setup = cli_run.setup_run(model_file, amplitudes, freqs, method, set_, data, flags, solver_setting,
-                                  n_jobs, chunk_rows, max_memory, quiet)
-        cli_run.check_out_dir(out_dir)
-        cli_run.announce_run(setup, model_file, quiet, verbose)
-        extra = cli_run.run_record(setup, amplitudes, freqs, set_, fmt, chunk_rows, no_plot, data)
-        clear_partial(out_dir)
-        res = cli_run.sweep_keeping_partials(setup, out_dir, fmt, extra, chunk_rows, quiet, verbose)
-        paths = cli_run.write_complete_results(res, setup, out_dir, fmt, extra, no_plot)
+    # the plot's worker process imports matplotlib while this one loads the model and solves
+    with (PlotWorker() if not no_plot else contextlib.nullcontext()) as worker:
+        from .output import clear_partial  # noqa: PLC0415
+
+        with guard(verbose):
+            n_jobs = cli_run.check_run_options(fmt, method, jobs)
+            flags = {"--points-per-period": points_per_period, "--tolerance": tolerance,
+                     "--max-periods": max_periods, "--history": history}
+            setup = cli_run.setup_run(model_file, amplitudes, freqs, method, set_, data, flags, solver_setting,
+                                      n_jobs, chunk_rows, max_memory, quiet)
+            cli_run.check_out_dir(out_dir)
+            cli_run.announce_run(setup, model_file, quiet, verbose)
+            extra = cli_run.run_record(setup, amplitudes, freqs, set_, fmt, chunk_rows, no_plot, data)
+            clear_partial(out_dir)
+            res = cli_run.sweep_keeping_partials(setup, out_dir, fmt, extra, chunk_rows, quiet, verbose)
+            paths = cli_run.write_complete_results(res, setup, out_dir, fmt, extra, no_plot,
+                                                   plotter=None if worker is None else worker.png)
     cli_run.report_run(res, paths, quiet, verbose)
 
 

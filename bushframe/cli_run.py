@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.markup import escape
@@ -18,6 +19,9 @@ from rich.markup import escape
 from .cli_support import (EXIT_INTERRUPT, EXIT_NOT_CONVERGED, ProgressBar, err, interrupts_deferred,
                           parse_amplitudes, parse_freqs, parse_size, sigterm_as_interrupt)
 from .errors import BushframeError, InputError
+
+if TYPE_CHECKING:  # annotations only: numpy loads when a command computes
+    import numpy as np
 
 __all__ = ["RunSetup", "check_run_options", "setup_run", "check_out_dir", "announce_run", "run_record",
            "sweep_keeping_partials", "write_complete_results", "report_run"]
@@ -277,14 +281,18 @@ def sweep_keeping_partials(setup: RunSetup, out_dir: Path, fmt: str, extra: dict
         raise typer.Exit(EXIT_INTERRUPT) from None
 
 
-def write_complete_results(res, setup: RunSetup, out_dir: Path, fmt: str, extra: dict, no_plot: bool) -> dict:
-    """stiffness.csv/json, run.json and the plot, as one set (an interrupt waits for all of them)."""
+def write_complete_results(res, setup: RunSetup, out_dir: Path, fmt: str, extra: dict, no_plot: bool,
+                           plotter=None) -> dict:
+    """stiffness.csv/json, run.json and the plot, as one set (an interrupt waits for all of them).
+
+    ``plotter`` draws the PNG (a :class:`~bushframe.plot_worker.PlotWorker`'s ``png``; default in-process).
+    """
     from .output import write_results  # noqa: PLC0415
 
     try:
         with interrupts_deferred():
             return write_results(res, setup.model, out_dir, data=setup.measured, plot=not no_plot, extra=extra,
-                                 fmt=fmt)
+                                 fmt=fmt, plotter=plotter)
     except KeyboardInterrupt:
         err.print(f"interrupted; the sweep had finished and its complete results were written to {out_dir}")
         raise typer.Exit(EXIT_INTERRUPT) from None

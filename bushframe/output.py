@@ -287,24 +287,31 @@ def write_partial(res: SweepResult, model, out_dir: str | Path, *, fmt: str = "c
 
 
 def write_results(res: SweepResult, model, out_dir: str | Path, *, data=None, plot: bool = True,
-                  extra: dict | None = None, fmt: str = "csv") -> dict[str, Path]:
+                  extra: dict | None = None, fmt: str = "csv", plotter=None) -> dict[str, Path]:
     """Write stiffness.<fmt>, run.json and (optionally) stiffness.png into ``out_dir``.
 
     run.json is written after the table and records its SHA-256, so a reader
     can tell that the two belong together. Partial files of an earlier
-    interrupted run in the folder are removed afterwards.
+    interrupted run in the folder are removed afterwards. ``plotter(res,
+    data=...)`` draws the PNG bytes (default
+    :func:`bushframe.plotting.stiffness_figure_png`; the CLI passes a
+    :class:`~bushframe.plot_worker.PlotWorker`'s).
     """
     out = Path(out_dir)
     table = out / _table_name(fmt, False)
     paths = {fmt: table, "json": out / "run.json"}
+    submit = getattr(plotter, "__self__", None)
+    if plot and hasattr(submit, "submit"):         # a worker draws while the table and record are built
+        submit.submit(res, data=data)
     text = _table_text(res, fmt)
     rec = run_record(res, model, extra)
     rec["outputs"] = {table.name: hashlib.sha256(text.encode("utf-8")).hexdigest()}
     png = None
     if plot:
-        from .plotting import stiffness_figure_png  # noqa: PLC0415 (matplotlib is slow to import)
+        if plotter is None:
+            from .plotting import stiffness_figure_png as plotter  # noqa: PLC0415 (matplotlib is slow to import)
         paths["png"] = out / "stiffness.png"
-        png = stiffness_figure_png(res, data=data)
+        png = plotter(res, data=data)
         rec["outputs"]["stiffness.png"] = hashlib.sha256(png).hexdigest()
     record = json.dumps(rec, indent=1, allow_nan=False) + "\n"
     with signals_deferred():

@@ -116,3 +116,18 @@ def test_bad_start_setting_is_refused():
     asm, prep, f, amp = _iv1_batch(amps=(1e-3,), freqs=(5.0,))
     with pytest.raises(ValueError, match="start"):
         solve_rk4gl(asm, prep, f, amp, RK4GLSettings(start="sideways"))
+
+
+def test_ctrl_c_while_the_estimate_is_solved_keeps_no_harmonic_balance_rows(monkeypatch):
+    """Harmonic balance's partial result must not come out as RK4/GL's: a plain KeyboardInterrupt leaves."""
+    from bushframe.errors import SolverInterrupted
+    from bushframe.solvers import hb as hbmod
+
+    asm, prep, f, amp = _iv1_batch(amps=(1e-3,), freqs=(5.0, 40.0))
+
+    def interrupted(*a, **k):
+        raise SolverInterrupted(object(), np.ones(prep.B, dtype=bool))
+    monkeypatch.setattr(hbmod, "solve_hb", interrupted)
+    with pytest.raises(KeyboardInterrupt) as exc:
+        solve_rk4gl(asm, prep, f, amp, RK4GLSettings(points_per_period=32))
+    assert not isinstance(exc.value, SolverInterrupted)

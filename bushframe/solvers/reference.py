@@ -147,8 +147,11 @@ def solve_reference(asm: Assembly, prep: Prepared, freq_hz, amp_pp_m,
     B = prep.B
     freq = np.asarray(freq_hz, dtype=float) * np.ones(B)
     amp = np.asarray(amp_pp_m, dtype=float) * np.ones(B)
-    start = (periodic_start(asm, prep, freq, amp, int(st.points_per_period), st.history)
-             if st.start == "periodic" else None)
+    try:
+        start = (periodic_start(asm, prep, freq, amp, int(st.points_per_period), st.history)
+                 if st.start == "periodic" else None)
+    except KeyboardInterrupt:       # no row of the march has finished (harmonic balance's rows are not ours)
+        raise KeyboardInterrupt from None
     res = []
     for b in range(B):
         one = None if start is None else start.take(np.arange(B) == b)

@@ -90,7 +90,12 @@ def solve_rk4gl(asm, prep, freq_hz: np.ndarray, amp_pp_m: np.ndarray,
     if settings.start not in ("periodic", "rest"):
         raise ValueError(f"RK4GLSettings.start must be 'periodic' or 'rest', got {settings.start!r}")
     if start is None and settings.start == "periodic":
-        start = periodic_start(asm, prep, freq_hz, amp_pp_m, int(settings.points_per_period), settings.history)
+        try:
+            start = periodic_start(asm, prep, freq_hz, amp_pp_m, int(settings.points_per_period), settings.history)
+        except KeyboardInterrupt:
+            # Ctrl-C while the estimate was solved: no row of the march has finished (the rows harmonic
+            # balance had finished are not RK4/GL results, so its SolverInterrupted must not escape)
+            raise KeyboardInterrupt from None
     march = _March(asm, prep, freq_hz, amp_pp_m, settings, start)
     try:
         for period in range(march.settings.max_periods):

@@ -1,0 +1,172 @@
+"""The stiffness plot drawn by a worker process started with the command (:class:`PlotWorker`).
+
+Importing matplotlib takes longer than a harmonic-balance sweep of a
+bushing model. ``bushframe run`` therefore starts a worker process first:
+it imports matplotlib (and nothing of the solvers) while the command loads
+the model and solves, then receives the curves, draws the PNG exactly as
+:func:`bushframe.plotting.stiffness_figure_png` does in-process and hands
+the bytes back; the command writes the file (atomically, with the other
+outputs). Whatever goes wrong with the worker (it cannot start, dies, or
+answers garbage), the figure is drawn in the command's own process instead.
+
+Protocol: the parent writes one pickled request to the worker's stdin and
+closes it (:meth:`PlotWorker.submit`, as soon as the sweep has finished, so
+that the drawing overlaps with writing the other outputs); the worker writes
+``b"OK"`` plus the PNG bytes (or ``b"ER"`` plus a message) to stdout and
+exits. While it waits, the worker draws a small figure once, which loads
+the fonts. A worker whose parent disappears sees its stdin close and exits.
+``BUSHFRAME_PLOT_WORKER=0`` disables the worker.
+"""
+from __future__ import annotations
+
+import os
+import pickle
+import subprocess
+import sys
+
+__all__ = ["PlotWorker", "plot_request"]
+
+
+def plot_request(res, data=None, title=None) -> dict:
+    """What the worker needs to draw the figure of ``res`` (a sweep result or curves): plain arrays."""
+    import numpy as np  # noqa: PLC0415
+
+    req = {"model": res.model, "method": getattr(res, "method", ""), "title": title,
+           "amplitude_pp_m": np.asarray(res.amplitude_pp_m), "frequency_hz": np.asarray(res.frequency_hz),
+           "K": np.asarray(res.K), "done": None if getattr(res, "done", None) is None else np.asarray(res.done)}
+    if data is not None:
+        req["data"] = {"amplitude_pp_m": np.asarray(data.amplitude_pp_m),
+                       "frequency_hz": np.asarray(data.frequency_hz), "K": np.asarray(data.K)}
+    return req
+
+
+class PlotWorker:
+    """A worker process that draws one stiffness figure (see the module docstring)."""
+
+    def __init__(self):
+        self.proc = None
+        self._request = None
+        if os.environ.get("BUSHFRAME_PLOT_WORKER", "1") == "0":
+            return
+        try:
+            self.proc = subprocess.Popen([sys.executable, "-m", "bushframe.plot_worker"], stdin=subprocess.PIPE,
+                                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                         start_new_session=False)
+        except OSError:
+            self.proc = None
+
+    def submit(self, res, data=None, title=None) -> None:
+        """Hand the worker the curves to draw (it starts drawing at once); :meth:`png` collects the figure."""
+        self._request = (res, data, title)
+        if self.proc is None:
+            return
+        try:
+            self.proc.stdin.write(pickle.dumps(plot_request(res, data, title)))
+            self.proc.stdin.close()
+        except (OSError, ValueError, pickle.PicklingError):
+            self.close()
+
+    def png(self, res=None, data=None, title=None) -> bytes:
+        """The PNG of the stiffness figure (of the submitted curves, or of ``res``), from the worker or,
+        failing that, drawn here."""
+        if res is not None and getattr(self, "_request", None) is None:
+            self.submit(res, data, title)
+        res, data, title = self._request
+        if self.proc is not None:
+            try:
+                out = self.proc.stdout.read()
+                self.proc.wait(timeout=120)
+                if self.proc.returncode == 0 and out[:2] == b"OK" and out[2:10] == b"\x89PNG\r\n\x1a\n":
+                    return out[2:]
+            except (OSError, ValueError, subprocess.SubprocessError):
+                pass
+            finally:
+                self.close()
+        from .plotting import stiffness_figure_png  # noqa: PLC0415
+
+        return stiffness_figure_png(res, data=data, title=title)
+
+    def close(self) -> None:
+        """Stop the worker (if it still runs)."""
+        proc, self.proc = self.proc, None
+        if proc is None:
+            return
+        try:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait(timeout=5)
+        except (OSError, subprocess.SubprocessError):
+            pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+class _Curves:
+    """The curves of a request, with the attributes :func:`~bushframe.plotting.stiffness_figure` reads."""
+
+    def __init__(self, req: dict):
+        self.model, self.method = req["model"], req["method"]
+        self.amplitude_pp_m, self.frequency_hz, self.K = req["amplitude_pp_m"], req["frequency_hz"], req["K"]
+        self.done = req["done"]
+
+    def at_amplitude(self, a_m: float):
+        import numpy as np  # noqa: PLC0415
+
+        return np.isclose(self.amplitude_pp_m, a_m, rtol=1e-9, atol=0)
+
+
+class _Data:
+    def __init__(self, d: dict):
+        self.amplitude_pp_m, self.frequency_hz, self.K = d["amplitude_pp_m"], d["frequency_hz"], d["K"]
+
+
+def _warm_up() -> None:
+    """Draw a tiny figure with text once: loads the fonts and the renderer before the real request."""
+    import io  # noqa: PLC0415
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415
+    from matplotlib.figure import Figure  # noqa: PLC0415
+
+    fig = Figure(figsize=(1, 1))
+    ax = fig.subplots()
+    ax.plot([0, 1], [0, 1], label="x")
+    ax.set_xlabel("f [Hz]")
+    ax.legend()
+    FigureCanvasAgg(fig)
+    fig.savefig(io.BytesIO(), format="png", dpi=20)
+
+
+def _main() -> int:  # pragma: no cover - runs in the worker process (covered by the CLI tests)
+    import signal  # noqa: PLC0415
+
+    for sig in (signal.SIGINT, getattr(signal, "SIGTERM", None)):
+        if sig is not None:
+            signal.signal(sig, signal.SIG_DFL if sig != signal.SIGINT else signal.SIG_IGN)
+    try:
+        import importlib  # noqa: PLC0415
+
+        for name in ("matplotlib.figure", "matplotlib.backends.backend_agg"):   # the point: while the parent solves
+            importlib.import_module(name)
+        from .plotting import stiffness_figure_png  # noqa: PLC0415
+        _warm_up()
+        raw = sys.stdin.buffer.read()
+        if not raw:
+            return 0                       # the parent went away, or drew the figure itself
+        req = pickle.loads(raw)
+        data = _Data(req["data"]) if req.get("data") is not None else None
+        png = stiffness_figure_png(_Curves(req), data=data, title=req.get("title"))
+        sys.stdout.buffer.write(b"OK" + png)
+    except Exception as exc:  # noqa: BLE001 - reported to the parent, which then draws itself
+        sys.stdout.buffer.write(b"ER" + str(exc).encode("utf-8", "replace"))
+        return 1
+    sys.stdout.buffer.flush()
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(_main())
