@@ -10,12 +10,16 @@ import contextlib
 import re
 import signal
 import traceback
+from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 
 from .errors import BushframeError, InputError, PluginError
+
+if TYPE_CHECKING:  # annotations only: numpy loads when a command computes
+    import numpy as np
 
 __all__ = ["EXIT_OK", "EXIT_INTERNAL", "EXIT_INPUT", "EXIT_NOT_CONVERGED", "EXIT_PLUGIN", "EXIT_INTERRUPT",
            "err", "out", "parse_freqs", "parse_amplitudes", "parse_size", "fail", "internal_error", "guard",
