@@ -25,11 +25,11 @@ the steps of ``run`` in :mod:`bushframe.cli_run`, and the ``fit`` and
 """
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 from typing import List, Optional
 
-import numpy as np
 import typer
 from rich.markup import escape
 
@@ -143,22 +143,27 @@ def run(
       bushframe run model_defs/II.yaml --amplitudes 0.1 --freqs 1:50:0.5 --set eta_c=3e4
       bushframe run model_defs/IV-1.yaml --set 'mu_c=8 N' --points-per-period 256 --format json
     """
-    from .output import clear_partial  # noqa: PLC0415
+    from .plot_worker import PlotWorker  # noqa: PLC0415
 
-    with guard(verbose):
-        n_jobs = cli_run.check_run_options(fmt, method, jobs)
-        flags = {"--points-per-period": points_per_period, "--tolerance": tolerance, "--max-periods": max_periods,
-                 "--history": history}
-        data = _data_file(data, quiet)
-        setup = cli_run.setup_run(model_file, amplitudes, freqs, method, set_, data, flags, solver_setting,
-                                  n_jobs, chunk_rows, max_memory, quiet)
-        say_note(setup.model.source.note, quiet)
-        cli_run.check_out_dir(out_dir)
-        cli_run.announce_run(setup, model_file, quiet, verbose)
-        extra = cli_run.run_record(setup, amplitudes, freqs, set_, fmt, chunk_rows, no_plot, data)
-        clear_partial(out_dir)
-        res = cli_run.sweep_keeping_partials(setup, out_dir, fmt, extra, chunk_rows, quiet, verbose)
-        paths = cli_run.write_complete_results(res, setup, out_dir, fmt, extra, no_plot)
+    # the plot's worker process imports matplotlib while this one loads the model and solves
+    with (PlotWorker() if not no_plot else contextlib.nullcontext()) as worker:
+        from .output import clear_partial  # noqa: PLC0415
+
+        with guard(verbose):
+            n_jobs = cli_run.check_run_options(fmt, method, jobs)
+            flags = {"--points-per-period": points_per_period, "--tolerance": tolerance,
+                     "--max-periods": max_periods, "--history": history}
+            data = _data_file(data, quiet)
+            setup = cli_run.setup_run(model_file, amplitudes, freqs, method, set_, data, flags, solver_setting,
+                                      n_jobs, chunk_rows, max_memory, quiet)
+            say_note(setup.model.source.note, quiet)
+            cli_run.check_out_dir(out_dir)
+            cli_run.announce_run(setup, model_file, quiet, verbose)
+            extra = cli_run.run_record(setup, amplitudes, freqs, set_, fmt, chunk_rows, no_plot, data)
+            clear_partial(out_dir)
+            res = cli_run.sweep_keeping_partials(setup, out_dir, fmt, extra, chunk_rows, quiet, verbose)
+            paths = cli_run.write_complete_results(res, setup, out_dir, fmt, extra, no_plot,
+                                                   plotter=None if worker is None else worker.png)
     cli_run.report_run(res, paths, quiet, verbose)
 
 
@@ -317,6 +322,8 @@ def validate(
       bushframe validate IV-2                (a shipped model)
       bushframe validate my_bushing.yaml --verbose
     """
+    import numpy as np  # noqa: PLC0415
+
     from .model import load_model  # noqa: PLC0415
 
     with guard(verbose):
@@ -384,6 +391,8 @@ def plot(
       bushframe plot out/stiffness.csv
       bushframe plot out/stiffness.csv --data examples/data/measured_dynamic_stiffness.csv --out fig.png
     """
+    import numpy as np  # noqa: PLC0415
+
     from .output import atomic_write  # noqa: PLC0415
     from .plotting import load_curves, stiffness_figure_png  # noqa: PLC0415
 
