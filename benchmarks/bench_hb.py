@@ -126,7 +126,8 @@ def test_iv1_against_the_yardstick(benchmark, shared_results, iv1_reference, var
         r, cpu, wall = _timed(benchmark, lambda: run(model, AMPLITUDES, FREQUENCIES, "hb", st), rounds=7)
         K = r.K
         diag = r.diagnostics
-        assert "friction_max_sigma_v" in diag and np.all(np.isfinite(diag["friction_max_sigma_v"]))
+        friction = diag["friction_max_sigma_v"]       # the friction element's own diagnosis, per element
+        assert friction and all(np.all(np.isfinite(v)) for v in friction.values())
         assert np.all(np.isfinite(diag["min_pressure_pa"])) and np.all(np.isfinite(diag["harmonic_ratio_2_5"]))
         benchmark.extra_info.update(harmonics=_hist(diag["harmonics"]), samples=_hist(diag["samples"]),
                                     newton_iterations_total=int(np.sum(diag["iterations"])))
