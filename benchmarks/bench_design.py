@@ -16,19 +16,76 @@ of the solving thread: the cost of a variant on one free core, less
 sensitive to other load on a shared machine) and, for Dask,
 ``cluster_start_s`` (start-up and the workers' first imports). The last test prints the table, the scaling (ratios of
 the same run) and the extrapolation to a 10,000-variant study on 64 cores.
+
+Checks: every variant ``ok``, and K (variants x amplitudes x frequencies) and every figure of merit of
+each backend equal to those of the serial backend (``SerialBackend``, in-process) on the same study,
+computed in the same session (the same tasks, so the same numbers: ``SAME_RTOL``). Quick mode
+(benchmarks/README.md): the study reduced to 2 Saltelli base samples (12 variants), 0.1 and 2 mm x
+10, 20, 30, 40 Hz, 4 variants per task (3 tasks).
 """
 from __future__ import annotations
 
 import shutil
 import tempfile
 import time
+from pathlib import Path
 
+import numpy as np
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, quick
 
 STUDY = ROOT / "examples" / "sweeps" / "tolerance-IV-1.yaml"
 CASES = ("processes-1", "processes-2", "dask-local-2")
+#: the backends run the same tasks as the serial backend: the same numbers to rounding
+SAME_RTOL = 1e-12
+
+
+def study_file(tmp_dir: Path) -> Path:
+    """The benchmark's study file: the shipped one, or in quick mode a copy reduced to 12 variants x 8 points."""
+    if not quick():
+        return STUDY
+    import yaml  # noqa: PLC0415
+
+    spec = yaml.safe_load(STUDY.read_text())
+    spec["model"] = str((STUDY.parent / spec["model"]).resolve())
+    spec["merit"]["data"] = str((STUDY.parent / spec["merit"]["data"]).resolve())
+    spec["sampling"]["samples"] = 2
+    spec["amplitudes"] = ["0.1 mm", "2 mm"]
+    spec["frequencies"] = {"start": "10 Hz", "stop": "40 Hz", "step": "10 Hz"}
+    spec["execution"] = {"variants_per_task": 4}
+    path = tmp_dir / "tolerance-IV-1-quick.yaml"
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    return path
+
+
+@pytest.fixture(scope="session")
+def study_path(tmp_path_factory):
+    return study_file(tmp_path_factory.mktemp("study"))
+
+
+@pytest.fixture(scope="session")
+def serial_reference(study_path, tmp_path_factory):
+    """The study run by the serial backend (in this process, untimed): the numbers every backend must give."""
+    from bushframe.design import SerialBackend, load_study, run_study
+
+    study, model = load_study(study_path)
+    res = run_study(study, model, tmp_path_factory.mktemp("serial"), backend=SerialBackend())
+    assert (res.status == "ok").all()
+    return res
+
+
+def _check_against_serial(res, ref) -> float:
+    """Largest relative difference of K and the figures of merit from the serial backend's; asserts."""
+    assert res.K.shape == ref.K.shape and res.n_variants == ref.n_variants
+    np.testing.assert_array_equal(res.values, ref.values)
+    assert np.all(np.isfinite(res.K)) and res.converged.all()
+    worst = float(np.max(np.abs(res.K - ref.K) / np.abs(ref.K)))
+    assert worst < SAME_RTOL, f"K differs from the serial backend's by {worst:.2e} (relative)"
+    assert set(res.merits) == set(ref.merits)
+    for name, value in res.merits.items():
+        np.testing.assert_allclose(value, ref.merits[name], rtol=SAME_RTOL, atol=0, err_msg=name)
+    return worst
 
 
 def _backend(case: str):
@@ -52,10 +109,10 @@ def _warm_up():
 
 
 @pytest.mark.parametrize("case", CASES)
-def test_study_throughput(benchmark, shared_results, case):
+def test_study_throughput(benchmark, shared_results, study_path, serial_reference, case):
     from bushframe.design import load_study, run_study
 
-    study, model = load_study(STUDY)
+    study, model = load_study(study_path)
     info: dict = {"task_s": []}
 
     def setup():
@@ -78,6 +135,7 @@ def test_study_throughput(benchmark, shared_results, case):
     res = info["res"]
     n = res.n_variants
     assert (res.status == "ok").all()
+    benchmark.extra_info["max_rel_diff_K_vs_serial"] = _check_against_serial(res, serial_reference)
     row = {"variants": n, "wall_s": round(info["wall"], 2), "variants_per_s": round(n / info["wall"], 3),
            "worker_s_per_variant": round(sum(info["task_s"]) / n, 4),
            "cpu_s_per_variant": round(sum(info["task_cpu"]) / n, 4), "tasks": len(info["task_s"]),

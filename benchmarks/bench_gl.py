@@ -9,6 +9,14 @@ buffers grow with the samples, so this must not cost more)::
     python -m pytest benchmarks/bench_gl.py --benchmark-enable -q
     python -m pytest benchmarks/bench_gl.py --benchmark-enable -q -m "not slow"
 
+Every benchmark checks what the engine returned at every push, ``T(1) .. T(n)``, against the direct
+sum ``T(m) = sum_{j=1}^{m} w_j u[m - j]`` computed in the same test by :func:`numpy.convolve`, with the
+weights ``w_j = (-1)^j binom(alpha, j)`` from :func:`scipy.special.binom` (not the package's
+recurrence), relative to ``sum_j |w_j u[m-j]|``: within ``GL_RTOL`` (the engines' documented accuracy is
+about 1e-15 relative to that scale; the reference's own summation adds ``sqrt(n) eps``-level rounding).
+In quick mode (``BUSHFRAME_BENCH_QUICK``, benchmarks/README.md) ``B = 20`` rows and ``n`` = 512, 2048
+(and 4096 for the slow case), every row checked; at full size the check reads ``CHECK_ROWS`` rows.
+
 Run as a script for the accuracy / speed table (fast against direct, for
 ``B = 1, 50, 200`` and ``n`` up to 61440 = 120 periods of 512 points)::
 
@@ -21,54 +29,95 @@ import time
 
 import numpy as np
 import pytest
+from scipy.special import binom
 
 from bushframe.gl import DirectHistory, FastHistory, gl_weights
 
-__all__ = ["push_all", "accuracy_and_speed"]
+from conftest import full_or_quick, slow_in_full_mode
+
+__all__ = ["push_all", "direct_history_sums", "check_against_direct_sum", "accuracy_and_speed"]
 
 ALPHA = 0.3      # chamber-wall order of the baseline, [-]
-B = 200          # rows: frequencies x amplitudes x parameter sets
+B = full_or_quick(200, 20)          # rows: frequencies x amplitudes x parameter sets
+#: samples pushed: (fast case, second case, slow case)
+N_CASES = full_or_quick((4096, 16384, 65536), (512, 2048, 4096))
+#: rows of the full-size runs checked against the direct sum (all rows in quick mode)
+CHECK_ROWS = (0, 1, 99, 199)
+#: largest |T_engine - T_direct| / sum_j |w_j u[m-j]| accepted [-]
+GL_RTOL = 1e-12
 
 
-def push_all(engine, u):
-    """Push every row ``u[k]`` (shape (B,)) of ``u`` (shape (n, B)) into ``engine``."""
+def push_all(engine, u, out=None):
+    """Push every row ``u[k]`` (shape (B,)) of ``u`` (shape (n, B)) into ``engine``; ``out[k]`` (shape
+    (n, B), optional) receives the returned ``T(k + 1)``."""
     push = engine.push
-    for row in u:
-        push(row)
+    if out is None:
+        for row in u:
+            push(row)
+    else:
+        for k, row in enumerate(u):
+            out[k] = push(row)
     return engine
 
 
+def direct_history_sums(u, alpha):
+    """``T(1..n)`` (shape (n, C)) of the columns of ``u`` (shape (n, C)) and their scales ``sum_j |w_j u[m-j]|``,
+    by direct summation (:func:`numpy.convolve`) with ``w_j = (-1)^j binom(alpha, j)``."""
+    n = u.shape[0]
+    j = np.arange(1, n + 1)
+    w = (-1.0) ** j * binom(alpha, j)                  # w_1 .. w_n
+    T = np.column_stack([np.convolve(w, u[:, c])[:n] for c in range(u.shape[1])])
+    scale = np.column_stack([np.convolve(np.abs(w), np.abs(u[:, c]))[:n] for c in range(u.shape[1])])
+    return T, scale
+
+
+def check_against_direct_sum(benchmark, engine, u, out):
+    """Assert every returned ``T(m)`` (``out``, (n, B)) and ``engine.t_current`` against the direct sum."""
+    n, batch = u.shape
+    assert engine.n == n
+    cols = np.arange(batch) if batch <= 20 else np.array(CHECK_ROWS)
+    T, scale = direct_history_sums(u[:, cols], ALPHA)
+    err = float(np.max(np.abs(out[:, cols] - T) / scale))
+    benchmark.extra_info["max_rel_error_vs_direct_sum"] = err
+    assert err < GL_RTOL, f"{type(engine).__name__}: T differs from the direct sum by {err:.2e} (relative)"
+    assert np.allclose(engine.t_current[cols], T[-1], rtol=0, atol=GL_RTOL * scale[-1].max())
+
+
 def _setup(cls, n, batch, seed=0, n_max=None):
+    """Set-up of one round: a fresh engine, the signal ``u`` (n, batch) and the output array (kept in
+    ``setup.last`` for the check after the rounds)."""
     def setup():
         u = np.random.default_rng(seed).standard_normal((n, batch))
-        return (cls(ALPHA, n if n_max is None else n_max, batch=batch), u), {}
+        out = np.full((n, batch), np.nan)
+        setup.last = (u, out)
+        return (cls(ALPHA, n if n_max is None else n_max, batch=batch), u, out), {}
     return setup
 
 
 @pytest.mark.parametrize("cls", [DirectHistory, FastHistory], ids=["direct", "fast"])
-@pytest.mark.parametrize("n", [4096, 16384, pytest.param(65536, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("n", [N_CASES[0], N_CASES[1], pytest.param(N_CASES[2], marks=slow_in_full_mode())])
 def test_push_loop(benchmark, cls, n):
     benchmark.group = f"GL history push loop, B={B}, n={n}"
-    rounds = 1 if (cls is DirectHistory and n > 4096) or n > 16384 else 3
+    rounds = 1 if (cls is DirectHistory and n > N_CASES[0]) or n > N_CASES[1] else 3
+    setup = _setup(cls, n, B)
     t0 = time.perf_counter()
-    engine = benchmark.pedantic(push_all, setup=_setup(cls, n, B), rounds=rounds,
-                                iterations=1, warmup_rounds=0)
+    engine = benchmark.pedantic(push_all, setup=setup, rounds=rounds, iterations=1, warmup_rounds=0)
     benchmark.extra_info["us_per_push"] = (time.perf_counter() - t0) / (rounds * n) * 1e6
-    assert engine.n == n
+    check_against_direct_sum(benchmark, engine, *setup.last)
 
 
 #: ``n_max`` the RK4/GL solver reserves: 400 periods of 512 points (+2) [samples]
 SOLVER_N_MAX = 400 * 512 + 2
 
 
-@pytest.mark.parametrize("n", [4096, 16384])
+@pytest.mark.parametrize("n", [N_CASES[0], N_CASES[1]])
 def test_push_loop_solver_n_max(benchmark, n):
     benchmark.group = f"GL history push loop, B={B}, n={n}, n_max={SOLVER_N_MAX}"
+    setup = _setup(FastHistory, n, B, n_max=SOLVER_N_MAX)
     t0 = time.perf_counter()
-    engine = benchmark.pedantic(push_all, setup=_setup(FastHistory, n, B, n_max=SOLVER_N_MAX),
-                                rounds=3, iterations=1, warmup_rounds=0)
+    engine = benchmark.pedantic(push_all, setup=setup, rounds=3, iterations=1, warmup_rounds=0)
     benchmark.extra_info["us_per_push"] = (time.perf_counter() - t0) / (3 * n) * 1e6
-    assert engine.n == n
+    check_against_direct_sum(benchmark, engine, *setup.last)
 
 
 # ---------------------------------------------------------------------------

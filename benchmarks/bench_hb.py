@@ -23,6 +23,17 @@ The target case is model IV-1 (cubic chamber springs, tanh friction with
 * tolerances 1e-5 / 1e-4 (the fitter's) / 1e-3 (default), the linear model II,
   warm-started Jacobian rows and batches in parts, as before.
 
+Checks, each against a reference computed in the same test (session fixtures): K of every
+HB result against the yardstick resolved to convergence (``H = 128``, ``M = 4096``; quick mode
+``H = 48``, ``M = 768``, 1.0e-6 from the former) within the requested ``k_tol`` (the documented error
+is about half of it: 5.4e-4 at 1e-3, README); the yardstick at ``H = 11`` within 5e-4 (as the
+generic solver at its default); the growth rows and the parts against the converged yardstick of the
+same (perturbed) rows, sampled to at most ``REF_ROWS`` rows; one Newton solve at fixed ``(H, M)``
+against the yardstick at the same ``(H, M)`` (the same discretised equations, within
+``SAME_HM_RTOL``); the warm-started Jacobian rows against the cold, fully refined solution of
+the same rows within ``k_tol``. Quick mode (benchmarks/README.md): 8 rows (0.1, 2 mm x 1, 10, 25,
+50 Hz), 10 and 40 rows, ``H`` 5 and 10, 2 parameter sets in parts of 8 and 4 rows.
+
 Run::
 
     python -m pytest benchmarks/bench_hb.py --benchmark-enable -q
@@ -46,10 +57,44 @@ import pytest
 from bushframe.solvers.hb import HBSettings, solve_hb
 from bushframe.solvers.hb.linalg import _blas_threads
 
-from conftest import AMPLITUDES, FREQUENCIES, MODEL_DEFS
+from conftest import MODEL_DEFS, full_or_quick, sweep_grid
 from hb_numpy_iv1 import iv1_parameters, solve_iv1
 
-__all__ = ["run_hb", "summarize"]
+__all__ = ["run_hb", "summarize", "yardstick_K"]
+
+#: harmonics and instants of the converged yardstick (quick mode: 1.0e-6 from H = 128, M = 4096)
+REF_H, REF_M = full_or_quick((128, 4096), (48, 768))
+#: generic HB at k_tol = 1e-7 against that yardstick, on the rows it resolves
+REF_AGREE = full_or_quick(1e-6, 3e-6)
+#: rows of a large batch checked against the converged yardstick (evenly spread)
+REF_ROWS = full_or_quick(20, 6)
+#: the generic solver and the yardstick at the same (H, M) solve the same equations: Newton tolerance level
+SAME_HM_RTOL = 1e-8
+
+
+def yardstick_K(values: dict, freq, amp, rows=None, H=None, M=None):
+    """K [N/m] of the plain-numpy yardstick (converged unless ``H``, ``M`` given) for the model's parameter
+    ``values`` (from ``parameters.evaluate``, scalars or per-row arrays) at ``freq``, ``amp``, on ``rows``."""
+    freq, amp = np.asarray(freq, dtype=float), np.asarray(amp, dtype=float)
+    rows = np.arange(freq.size) if rows is None else np.asarray(rows)
+    par = {k: (np.asarray(v, dtype=float) * np.ones(freq.size))[rows] for k, v in values.items()}
+    r = solve_iv1(par, freq[rows], amp[rows], H=REF_H if H is None else H, M=REF_M if M is None else M)
+    assert r.converged.all()
+    return r.K
+
+
+def _spread(n: int) -> np.ndarray:
+    """At most REF_ROWS row indices spread over ``n`` rows."""
+    return np.unique(np.linspace(0, n - 1, min(n, REF_ROWS)).round().astype(int))
+
+
+def _check(benchmark, K, ref, bound, what):
+    """Record and assert ``max |K / ref - 1| < bound``."""
+    assert np.all(np.isfinite(K)), f"non-finite K ({what})"
+    err = float(np.max(np.abs(K / ref - 1)))
+    benchmark.extra_info[f"max_rel_error_vs_{what}"] = err
+    assert err < bound, f"max |K / K_{what} - 1| = {err:.3e}, above {bound:.3e}"
+    return err
 
 
 def run_hb(benchmark, asm, prep, f, a, settings, rounds=3):
@@ -99,15 +144,16 @@ def iv1_reference():
     from bushframe.model import load_model  # noqa: PLC0415
     from bushframe.sweep import run  # noqa: PLC0415
 
-    amp = np.repeat(AMPLITUDES, len(FREQUENCIES))
-    freq = np.tile(FREQUENCIES, len(AMPLITUDES))
+    amps, freqs = sweep_grid()
+    amp = np.repeat(amps, len(freqs))
+    freq = np.tile(freqs, len(amps))
     par = iv1_parameters(MODEL_DEFS / "IV-1.yaml", amp)
-    ref = solve_iv1(par, freq, amp, H=128, M=4096)
+    ref = solve_iv1(par, freq, amp, H=REF_H, M=REF_M)
     assert ref.converged.all()
-    tight = run(load_model(MODEL_DEFS / "IV-1.yaml"), AMPLITUDES, FREQUENCIES, "hb", HBSettings(k_tol=1e-7))
+    tight = run(load_model(MODEL_DEFS / "IV-1.yaml"), amps, freqs, "hb", HBSettings(k_tol=1e-7))
     ok = tight.converged
     agree = float(np.max(np.abs(tight.K[ok] / ref.K[ok] - 1)))
-    assert ok.sum() >= 80 and agree < 1e-6
+    assert ok.sum() >= 0.4 * len(ok) and agree < REF_AGREE
     return {"K": ref.K, "generic_tight_vs_yardstick": agree, "generic_tight_rows": int(ok.sum())}
 
 
@@ -118,15 +164,17 @@ def test_iv1_against_the_yardstick(benchmark, shared_results, iv1_reference, var
     from bushframe.sweep import default_settings, run  # noqa: PLC0415
 
     benchmark.group = "HB, IV-1 default sweep 4 x 50: generic vs plain-numpy yardstick"
-    amp = np.repeat(AMPLITUDES, len(FREQUENCIES))
-    freq = np.tile(FREQUENCIES, len(AMPLITUDES))
+    amps, freqs = sweep_grid()
+    amp = np.repeat(amps, len(freqs))
+    freq = np.tile(freqs, len(amps))
     if variant == "generic-cli":
         model = load_model(MODEL_DEFS / "IV-1.yaml")
         st = default_settings(model, "hb")
-        r, cpu, wall = _timed(benchmark, lambda: run(model, AMPLITUDES, FREQUENCIES, "hb", st), rounds=7)
+        r, cpu, wall = _timed(benchmark, lambda: run(model, amps, freqs, "hb", st), rounds=7)
         K = r.K
         diag = r.diagnostics
-        assert "friction_max_sigma_v" in diag and np.all(np.isfinite(diag["friction_max_sigma_v"]))
+        sigma_v = diag["friction_max_sigma_v"]          # per friction element: largest |sigma v| of each row
+        assert sigma_v and all(v.shape == (len(amp),) and np.all(np.isfinite(v)) for v in sigma_v.values())
         assert np.all(np.isfinite(diag["min_pressure_pa"])) and np.all(np.isfinite(diag["harmonic_ratio_2_5"]))
         benchmark.extra_info.update(harmonics=_hist(diag["harmonics"]), samples=_hist(diag["samples"]),
                                     newton_iterations_total=int(np.sum(diag["iterations"])))
@@ -149,8 +197,8 @@ def test_iv1_against_the_yardstick(benchmark, shared_results, iv1_reference, var
                                 median_rel_error_vs_converged=float(np.median(err)),
                                 generic_tight_vs_yardstick=iv1_reference["generic_tight_vs_yardstick"])
     shared_results[("yardstick", variant)] = (cpu, wall)
-    if variant == "generic-cli":
-        assert err.max() < 5e-4
+    # the generic solver at its default k_tol = 1e-3 (documented 5.4e-4) and the yardstick at H = 11, M = 128
+    assert err.max() < 5e-4, f"{variant}: max |K / K_converged - 1| = {err.max():.3e}"
 
 
 def _hist(v):
@@ -158,7 +206,7 @@ def _hist(v):
     return {int(k): int(n) for k, n in zip(u, c)}
 
 
-@pytest.mark.parametrize("rows", [10, 100, 1000, 10000])
+@pytest.mark.parametrize("rows", full_or_quick([10, 100, 1000, 10000], [10, 40]))
 def test_iv1_growth_rows(benchmark, rows):
     """Default settings; the 200-point grid repeated (mu_c spread by +-20 %) or cut to ``rows``."""
     from bushframe.model import load_model  # noqa: PLC0415
@@ -167,8 +215,9 @@ def test_iv1_growth_rows(benchmark, rows):
     m = load_model(MODEL_DEFS / "IV-1.yaml")
     asm = m.assembly()
     rng = np.random.default_rng(0)
-    amp = np.resize(np.repeat(AMPLITUDES, len(FREQUENCIES)), rows)
-    freq = np.resize(np.tile(FREQUENCIES, len(AMPLITUDES)), rows)
+    amps, freqs = sweep_grid()
+    amp = np.resize(np.repeat(amps, len(freqs)), rows)
+    freq = np.resize(np.tile(freqs, len(amps)), rows)
     vals = m.parameters.evaluate(amp)
     vals["mu_c"] = vals["mu_c"] * (1 + 0.2 * rng.uniform(-1, 1, rows))
     prep = asm.prepare(vals, rows)
@@ -177,16 +226,18 @@ def test_iv1_growth_rows(benchmark, rows):
     assert r.converged.all()
     benchmark.extra_info.update(rows=rows, seconds=cpu, wall_seconds=wall, ms_per_row=1e3 * cpu / rows,
                                 harmonics=_hist(r.diagnostics["harmonics"]))
+    check = _spread(rows)
+    _check(benchmark, r.K[check], yardstick_K(vals, freq, amp, check), HBSettings().k_tol, "converged")
 
 
-@pytest.mark.parametrize("H", [5, 10, 20, 40, 80])
+@pytest.mark.parametrize("H", full_or_quick([5, 10, 20, 40, 80], [5, 10]))
 def test_iv1_growth_harmonics(benchmark, batch, H):
     """One Newton solve at fixed (H, M = 8 H) from the linear response, the 200 rows of the default sweep."""
     from bushframe.solvers.hb.machinery import _HB  # noqa: PLC0415
     from bushframe.solvers.hb.structure import _Rows  # noqa: PLC0415
 
     benchmark.group = "HB, IV-1 200 rows, growth with H (one Newton solve, M = 8 H)"
-    asm, prep, f, a = batch("IV-1", AMPLITUDES, FREQUENCIES)
+    asm, prep, f, a = batch("IV-1")
     st = HBSettings()
     M = 8 * H
 
@@ -204,20 +255,26 @@ def test_iv1_growth_harmonics(benchmark, batch, H):
     benchmark.extra_info.update(H=H, M=M, unknowns=n, dense=n <= st.dense_max, seconds=cpu, wall_seconds=wall,
                                 converged=int(ok.sum()), iterations_max=int(its.max()))
     assert ok.all()
+    FT = out[6]                                       # transmitted force at the M instants [N]
+    K = np.fft.rfft(FT, axis=1)[:, 1] / (-0.25j * a * M)   # first harmonic over that of x = (a/2) sin(w t)
+    vals = iv1_parameters(MODEL_DEFS / "IV-1.yaml", a)
+    check = _spread(len(f))
+    _check(benchmark, K[check], yardstick_K(vals, f, a, check, H=H, M=M), SAME_HM_RTOL, "yardstick_same_H_M")
 
 
 @pytest.mark.parametrize("k_tol", [1e-5, 1e-4, 1e-3], ids=["1e-5", "1e-4", "default-1e-3"])
-def test_iv1_default_sweep(benchmark, batch, k_tol):
+def test_iv1_default_sweep(benchmark, batch, iv1_reference, k_tol):
     benchmark.group = "HB, IV-1, 4 x 50 points"
-    asm, prep, f, a = batch("IV-1", AMPLITUDES, FREQUENCIES)
+    asm, prep, f, a = batch("IV-1")
     r = run_hb(benchmark, asm, prep, f, a, HBSettings(k_tol=k_tol), rounds=3)
     assert r.converged.all()
     assert np.all(r.diagnostics["k_change"] < k_tol)
+    _check(benchmark, r.K, iv1_reference["K"], k_tol, "converged")
 
 
 def test_linear_ii_default_sweep(benchmark, batch):
     benchmark.group = "HB, II (linear), 4 x 50 points"
-    asm, prep, f, a = batch("II", AMPLITUDES, FREQUENCIES)
+    asm, prep, f, a = batch("II")
     r = run_hb(benchmark, asm, prep, f, a, HBSettings())
     assert r.converged.all()
     K_tf = asm.stiffness(prep, 2j * np.pi * f)
@@ -230,8 +287,10 @@ def test_linear_ii_default_sweep(benchmark, batch):
 WARM_KEYS = ("k_r", "eta_c", "mu_c", "xi_R")
 
 
-def jacobian_batch(name="IV-1", keys=WARM_KEYS, rel=2e-3, amplitudes=(1e-4, 2e-3), freqs=FREQUENCIES):
-    """(asm, base prep, perturbed prep, f, a, tiled f, tiled a) of one forward-difference Jacobian's rows."""
+def jacobian_batch(name="IV-1", keys=WARM_KEYS, rel=2e-3, amplitudes=(1e-4, 2e-3), freqs=None, values=False):
+    """(asm, base prep, perturbed prep, f, a, tiled f, tiled a) of one forward-difference Jacobian's rows
+    (default frequencies: those of :func:`sweep_grid`), and the perturbed parameter values if ``values``."""
+    freqs = sweep_grid()[1] if freqs is None else freqs
     from bushframe.model import load_model
     from bushframe.sweep import batch_grid
 
@@ -244,14 +303,15 @@ def jacobian_batch(name="IV-1", keys=WARM_KEYS, rel=2e-3, amplitudes=(1e-4, 2e-3
     sets = [m.with_values({k: m.parameters[k].value * (1 + rel)}).parameters.evaluate(amp) for k in keys]
     stacked = {k: np.concatenate([s[k] for s in sets]) for k in base}
     n = len(keys)
-    return (asm, asm.prepare(base, len(amp)), asm.prepare(stacked, n * len(amp)), f, amp,
-            np.tile(f, n), np.tile(amp, n))
+    out = (asm, asm.prepare(base, len(amp)), asm.prepare(stacked, n * len(amp)), f, amp,
+           np.tile(f, n), np.tile(amp, n))
+    return out + (stacked,) if values else out
 
 
 @pytest.mark.parametrize("mode", ["cold", "warm"])
 def test_iv1_warm_start(benchmark, mode):
     benchmark.group = "HB, IV-1 Jacobian rows, 4 sets x 100 points"
-    asm, pb, pp, f, a, ft, at = jacobian_batch()
+    asm, pb, pp, f, a, ft, at, stacked = jacobian_batch(values=True)
     st = HBSettings(k_tol=1e-4)
     base = solve_hb(asm, pb, f, a, st)
     assert base.converged.all()
@@ -264,17 +324,22 @@ def test_iv1_warm_start(benchmark, mode):
     benchmark.pedantic(once, rounds=3, iterations=1, warmup_rounds=1)
     r = out["r"]
     assert r.converged.all()
+    check = _spread(len(ft))
+    _check(benchmark, r.K[check], yardstick_K(stacked, ft, at, check), st.k_tol, "converged")
     benchmark.extra_info.update(mode=mode, rows=int(pp.B),
                                 newton_iterations_total=int(r.diagnostics["iterations"].sum()))
 
 
-@pytest.mark.parametrize("batch_rows", [None, 400, 200, 50], ids=["all-at-once", "400", "200", "50"])
+PARTS = full_or_quick([None, 400, 200, 50], [None, 8, 4])
+
+
+@pytest.mark.parametrize("batch_rows", PARTS, ids=["all-at-once"] + [str(n) for n in PARTS[1:]])
 def test_iv1_parts(benchmark, batch, batch_rows):
     """2600 rows (13 parameter sets x 200 points, three parameters perturbed by 1 % per row), k_tol 1e-4,
     solved in parts of ``batch_rows`` rows (``HBSettings.batch_rows``)."""
     benchmark.group = "HB, IV-1, 2600 rows in parts"
-    asm, prep, f, a = batch("IV-1", AMPLITUDES, FREQUENCIES)
-    reps = 13
+    asm, prep, f, a = batch("IV-1")
+    reps = full_or_quick(13, 2)
     f, a = np.tile(f, reps), np.tile(a, reps)
     from bushframe.model import load_model  # noqa: PLC0415
 
@@ -285,8 +350,11 @@ def test_iv1_parts(benchmark, batch, batch_rows):
     for k in ("eta_c", "mu_c", "k_r"):
         vals[k] = vals[k] * (1 + 0.01 * rng.standard_normal(a.size))
     prep = m.assembly().prepare(vals, a.size)
-    r = run_hb(benchmark, m.assembly(), prep, f, a, HBSettings(k_tol=1e-4, batch_rows=batch_rows), rounds=1)
+    st = HBSettings(k_tol=1e-4, batch_rows=batch_rows)
+    r = run_hb(benchmark, m.assembly(), prep, f, a, st, rounds=1)
     assert r.converged.all()
+    check = _spread(a.size)
+    _check(benchmark, r.K[check], yardstick_K(vals, f, a, check), st.k_tol, "converged")
 
 
 # ---------------------------------------------------------------------------

@@ -21,7 +21,17 @@ Run::
         --benchmark-timer time.process_time --benchmark-json benchmarks/results/rk4gl.json
     python benchmarks/bench_rk4gl.py benchmarks/results/rk4gl.json   # ratio table
 
-(``-m slow`` adds the full 200-point baseline.) The ``--benchmark-timer
+(``-m slow`` adds the full 200-point baseline.)
+
+Checks, every test against a reference computed in the same test (fixtures of the session, so a variant
+run alone is checked too): every result against harmonic balance at ``k_tol = 1e-5`` (6e-6 from a
+converged solution) within ``GL_BOUND[N_h]`` (the GL discretisation error documented in
+benchmarks/README.md, max over the 200 points against ``N_h = 1024``, times 1.5); the variants
+(baseline, newton, fast) against each other at the same ``N_h`` within ``SAME_RTOL`` (they compute the
+same numbers); model II against its transfer function within ``TF_BOUND_II``; the starts against the
+steady state of the same discretisation within ``2 x tolerance``. In quick mode (benchmarks/README.md) the
+sweep is 2 amplitudes x 4 frequencies, the subset 1 mm x 1, 50 Hz, the start comparison 2 rows at
+``N_h = 128``, and the full baseline runs (unmarked) on 0.1 and 2 mm at 25 Hz. The ``--benchmark-timer
 time.process_time`` option makes the table CPU time of the benchmark process,
 less sensitive to other load on a shared machine; ``extra_info`` holds both
 CPU (``seconds``, used for the ratios) and wall-clock (``wall_seconds``) time.
@@ -38,11 +48,62 @@ import pytest
 from bushframe.solvers.reference import solve_reference
 from bushframe.solvers.rk4gl import RK4GLSettings, solve_rk4gl
 
-from conftest import AMPLITUDES
+from conftest import full_or_quick, slow_unless_quick, sweep_grid
 
 N_H = 256
 SUBSET_AMPS = (1e-3,)
-SUBSET_FREQS = (1.0, 12.0, 25.0, 37.0, 50.0)
+SUBSET_FREQS = full_or_quick((1.0, 12.0, 25.0, 37.0, 50.0), (1.0, 50.0))
+#: largest |K / K_hb - 1| of IV-1 at N_h (tolerance 1e-3): README's max over the 200 points against
+#: N_h = 1024 (3.6e-3, 2.2e-3, 1.5e-3; the GL error falls as 1/N_h) times 1.5
+GL_BOUND = {128: 5.4e-3, 256: 3.3e-3, 512: 2.25e-3}
+#: largest |K / K_tf - 1| of model II at N_h = 256, tolerance 1e-3: README's 1.02e-3 times 1.5
+TF_BOUND_II = 1.53e-3
+#: variants computing the same numbers (same N_h, same tolerance) agree to rounding
+SAME_RTOL = 1e-9
+#: the full baseline's rows in quick mode (None: the sweep): 2 rows besides the subset's
+BASELINE_SWEEP_GRID = full_or_quick(None, ((1e-4, 2e-3), (25.0,)))
+#: the start comparison: rows and N_h (the default settings at full size)
+START_GRID = full_or_quick(None, ((2e-3,), (10.0, 50.0)))
+START_N_H = full_or_quick(None, 128)
+
+
+def _check(benchmark, K, ref, bound, what):
+    """Record and assert ``max |K / ref - 1| < bound``."""
+    err = float(np.max(np.abs(K / ref - 1)))
+    benchmark.extra_info[f"max_rel_diff_K_vs_{what}"] = err
+    assert np.all(np.isfinite(K)), f"non-finite K ({what})"
+    assert err < bound, f"max |K / K_{what} - 1| = {err:.3e}, above {bound:.3e}"
+    return err
+
+
+class _SameDiscretisation:
+    """Results of a variant over a grid, cached: the same-discretisation reference of another variant."""
+
+    def __init__(self, batch):
+        self.batch, self.cache = batch, {}
+
+    @staticmethod
+    def _key(fn, name, amplitudes, freqs, settings):
+        return fn.__name__, name, tuple(amplitudes), tuple(freqs), repr(settings)
+
+    def get(self, fn, name, amplitudes, freqs, settings):
+        """The result of ``fn`` (solve_rk4gl or solve_reference), computed now (untimed) unless stored."""
+        key = self._key(fn, name, amplitudes, freqs, settings)
+        if key not in self.cache:
+            asm, prep, f, a = self.batch(name, amplitudes, freqs)
+            r = fn(asm, prep, f, a, settings)
+            assert r.converged.all()
+            self.cache[key] = r
+        return self.cache[key]
+
+    def store(self, r, fn, name, amplitudes, freqs, settings):
+        """Keep a benchmark's own result ``r`` (the same computation as :meth:`get` would do)."""
+        self.cache[self._key(fn, name, amplitudes, freqs, settings)] = r
+
+
+@pytest.fixture(scope="session")
+def rk4gl_same(batch):
+    return _SameDiscretisation(batch)
 
 
 def _run(benchmark, fn, asm, prep, f, a, settings):
@@ -68,19 +129,23 @@ def _run(benchmark, fn, asm, prep, f, a, settings):
 # ---------------------------------------------------------------------------
 
 @pytest.mark.parametrize("variant", ["baseline", "newton", "fast"])
-def test_iv1_subset(benchmark, batch, shared_results, variant):
-    benchmark.group = f"IV-1 subset 1 x 5 points, N_h={N_H}"
+def test_iv1_subset(benchmark, batch, shared_results, rk4gl_same, hb_converged, variant):
+    benchmark.group = f"IV-1 subset 1 x {len(SUBSET_FREQS)} points, N_h={N_H}"
     asm, prep, f, a = batch("IV-1", SUBSET_AMPS, SUBSET_FREQS)
     st = RK4GLSettings(points_per_period=N_H, algebraic="newton" if variant == "newton" else "block")
     fn = solve_reference if variant == "baseline" else solve_rk4gl
     r = _run(benchmark, fn, asm, prep, f, a, st)
     assert r.converged.all()
     shared_results[("subset", variant)] = r
-    ref = shared_results.get(("subset", "baseline"))
-    if ref is not None and variant != "baseline":
-        err = float(np.max(np.abs(r.K / ref.K - 1)))
-        benchmark.extra_info["max_rel_diff_K_vs_baseline"] = err
-        assert err < 1e-9
+    _check(benchmark, r.K, hb_converged("IV-1", SUBSET_AMPS, SUBSET_FREQS), GL_BOUND[N_H], "hb")
+    plain = RK4GLSettings(points_per_period=N_H)
+    if variant == "baseline":   # the paper's algorithm against the shipped solver
+        rk4gl_same.store(r, solve_reference, "IV-1", SUBSET_AMPS, SUBSET_FREQS, plain)
+        ref = rk4gl_same.get(solve_rk4gl, "IV-1", SUBSET_AMPS, SUBSET_FREQS, plain)
+        _check(benchmark, r.K, ref.K, SAME_RTOL, "fast")
+    else:
+        ref = rk4gl_same.get(solve_reference, "IV-1", SUBSET_AMPS, SUBSET_FREQS, plain)
+        _check(benchmark, r.K, ref.K, SAME_RTOL, "baseline")
 
 
 # ---------------------------------------------------------------------------
@@ -88,38 +153,46 @@ def test_iv1_subset(benchmark, batch, shared_results, variant):
 # ---------------------------------------------------------------------------
 
 @pytest.mark.parametrize("variant", ["newton", "fast"])
-def test_iv1_default_sweep(benchmark, batch, shared_results, variant):
+def test_iv1_default_sweep(benchmark, batch, shared_results, rk4gl_same, hb_converged, variant):
     benchmark.group = f"IV-1 default sweep 4 x 50 points, N_h={N_H}"
     asm, prep, f, a = batch("IV-1")
     st = RK4GLSettings(points_per_period=N_H, algebraic="newton" if variant == "newton" else "block")
     r = _run(benchmark, solve_rk4gl, asm, prep, f, a, st)
     assert r.converged.all()
     shared_results[("sweep", variant)] = r
-    other = shared_results.get(("sweep", "newton"))
-    if other is not None and variant == "fast":
-        err = float(np.max(np.abs(r.K / other.K - 1)))
-        benchmark.extra_info["max_rel_diff_K_vs_newton"] = err
-        assert err < 1e-9
+    _check(benchmark, r.K, hb_converged("IV-1"), GL_BOUND[N_H], "hb")
+    rk4gl_same.store(r, solve_rk4gl, "IV-1", *sweep_grid(), st)
+    other = "block" if variant == "newton" else "newton"
+    ref = rk4gl_same.get(solve_rk4gl, "IV-1", *sweep_grid(), RK4GLSettings(points_per_period=N_H, algebraic=other))
+    _check(benchmark, r.K, ref.K, SAME_RTOL, "fast" if other == "block" else "newton")
 
 
-@pytest.mark.slow
-def test_iv1_default_sweep_baseline(benchmark, batch):
+@slow_unless_quick
+def test_iv1_default_sweep_baseline(benchmark, batch, rk4gl_same, hb_converged):
     benchmark.group = f"IV-1 default sweep 4 x 50 points, N_h={N_H}"
-    asm, prep, f, a = batch("IV-1")
+    grid = BASELINE_SWEEP_GRID or sweep_grid()
+    asm, prep, f, a = batch("IV-1", *grid)
     r = _run(benchmark, solve_reference, asm, prep, f, a, RK4GLSettings(points_per_period=N_H))
     assert r.converged.all()
+    _check(benchmark, r.K, hb_converged("IV-1", *grid), GL_BOUND[N_H], "hb")
+    ref = rk4gl_same.get(solve_rk4gl, "IV-1", *grid, RK4GLSettings(points_per_period=N_H))
+    _check(benchmark, r.K, ref.K, SAME_RTOL, "fast")
 
 
 # ---------------------------------------------------------------------------
 # the periodic start against the start from rest, default settings (N_h = 512)
 # ---------------------------------------------------------------------------
 
+def _start_settings(**kw):
+    return RK4GLSettings(**kw) if START_N_H is None else RK4GLSettings(points_per_period=START_N_H, **kw)
+
+
 @pytest.fixture(scope="session")
 def iv1_rk4gl_reference(batch):
     """The RK4/GL steady state of the default IV-1 sweep at N_h = 512 to tolerance 1e-7 (the same
     discretisation; rows marched until two periods agree to 1e-7), from the periodic start."""
-    asm, prep, f, a = batch("IV-1")
-    r = solve_rk4gl(asm, prep, f, a, RK4GLSettings(tolerance=1e-7, max_periods=1000))
+    asm, prep, f, a = batch("IV-1", *(START_GRID or (None, None)))
+    r = solve_rk4gl(asm, prep, f, a, _start_settings(tolerance=1e-7, max_periods=1000))
     assert r.converged.all()
     return r
 
@@ -128,8 +201,9 @@ def iv1_rk4gl_reference(batch):
 def test_iv1_default_sweep_start(benchmark, batch, shared_results, iv1_rk4gl_reference, start):
     """The default sweep with the default settings (N_h = 512, tolerance 1e-3), from rest and periodic."""
     benchmark.group = "IV-1 default sweep 4 x 50 points, default settings (N_h = 512): start"
-    asm, prep, f, a = batch("IV-1")
-    r = _run(benchmark, solve_rk4gl, asm, prep, f, a, RK4GLSettings(start=start))
+    asm, prep, f, a = batch("IV-1", *(START_GRID or (None, None)))
+    st = _start_settings(start=start)
+    r = _run(benchmark, solve_rk4gl, asm, prep, f, a, st)
     assert r.converged.all()
     ref = iv1_rk4gl_reference.K
     err = np.abs(r.K / ref - 1)
@@ -142,27 +216,33 @@ def test_iv1_default_sweep_start(benchmark, batch, shared_results, iv1_rk4gl_ref
     other = shared_results.get(("start", "rest"))
     if start == "periodic" and other is not None:
         benchmark.extra_info["max_rel_diff_vs_rest"] = float(np.max(np.abs(r.K / other.K - 1)))
+    # the steady-state test leaves an error of the order of its tolerance (recorded over the 200 points:
+    # 1.39e-3 from rest, 4.0e-4 periodic, results/solvers-limit.json)
+    _check(benchmark, r.K, ref, 2 * st.tolerance, "steady_state")
 
 
 # ---------------------------------------------------------------------------
 # growth with N_h and with the number of frequencies (fast solver)
 # ---------------------------------------------------------------------------
 
-@pytest.mark.parametrize("n_h", [128, 256, 512])
-def test_iv1_growth_points_per_period(benchmark, batch, n_h):
+@pytest.mark.parametrize("n_h", full_or_quick([128, 256, 512], [128, 256]))
+def test_iv1_growth_points_per_period(benchmark, batch, hb_converged, n_h):
     benchmark.group = "IV-1 4 x 50 points, fast, growth with N_h"
     asm, prep, f, a = batch("IV-1")
     r = _run(benchmark, solve_rk4gl, asm, prep, f, a, RK4GLSettings(points_per_period=n_h))
     assert r.converged.all()
+    _check(benchmark, r.K, hb_converged("IV-1"), GL_BOUND[n_h], "hb")
 
 
-@pytest.mark.parametrize("n_freq", [10, 25, 50])
-def test_iv1_growth_frequencies(benchmark, batch, n_freq):
+@pytest.mark.parametrize("n_freq", full_or_quick([10, 25, 50], [2, 4]))
+def test_iv1_growth_frequencies(benchmark, batch, hb_converged, n_freq):
     benchmark.group = f"IV-1 4 amplitudes x n frequencies, fast, N_h={N_H}"
     freqs = tuple(float(x) for x in np.round(np.linspace(1, 50, n_freq)))
-    asm, prep, f, a = batch("IV-1", AMPLITUDES, freqs)
+    amps = sweep_grid()[0]
+    asm, prep, f, a = batch("IV-1", amps, freqs)
     r = _run(benchmark, solve_rk4gl, asm, prep, f, a, RK4GLSettings(points_per_period=N_H))
     assert r.converged.all()
+    _check(benchmark, r.K, hb_converged("IV-1", amps, freqs), GL_BOUND[N_H], "hb")
 
 
 @pytest.mark.parametrize("variant", ["newton", "fast"])
@@ -173,6 +253,7 @@ def test_ii_default_sweep(benchmark, batch, variant):
     st = RK4GLSettings(points_per_period=N_H, algebraic="newton" if variant == "newton" else "block")
     r = _run(benchmark, solve_rk4gl, asm, prep, f, a, st)
     assert r.converged.all()
+    _check(benchmark, r.K, asm.stiffness(prep, 2j * np.pi * f), TF_BOUND_II, "tf")
 
 
 # ---------------------------------------------------------------------------
