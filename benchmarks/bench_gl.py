@@ -16,6 +16,8 @@ recurrence), relative to ``sum_j |w_j u[m-j]|``: within ``GL_RTOL`` (the engines
 about 1e-15 relative to that scale; the reference's own summation adds ``sqrt(n) eps``-level rounding).
 In quick mode (``BUSHFRAME_BENCH_QUICK``, benchmarks/README.md) ``B = 20`` rows and ``n`` = 512, 2048
 (and 4096 for the slow case), every row checked; at full size the check reads ``CHECK_ROWS`` rows.
+The timed loop stores each returned ``T`` into a preallocated (n, B) array (one row copy per push,
+which the figures recorded before this check did not include).
 
 Run as a script for the accuracy / speed table (fast against direct, for
 ``B = 1, 50, 200`` and ``n`` up to 61440 = 120 periods of 512 points)::
