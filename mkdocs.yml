@@ -18,6 +18,7 @@ nav:
   - Writing element plugins: plugins.md
   - Reference:
       - Model file: reference/model-file.md
+      - Data files: reference/data-files.md
       - Element catalogue: reference/elements.md
       - Command line options: reference/cli.md
       - Solvers: reference/solvers.md

@@ -33,7 +33,7 @@ from typing import List, Optional
 import typer
 from rich.markup import escape
 
-from . import __version__, cli_run
+from . import __version__, cli_data, cli_run
 from .cli_support import (EXIT_INPUT, EXIT_INTERNAL, EXIT_INTERRUPT, EXIT_NOT_CONVERGED, EXIT_OK, EXIT_PLUGIN,
                           err, guard, out, parse_amplitudes, parse_freqs, parse_size, say_note)
 from .errors import InputError, PluginError
@@ -107,8 +107,11 @@ def run(
     out_dir: Path = typer.Option(Path("out"), "--out", help="output folder"),
     fmt: str = typer.Option("csv", "--format", help="stiffness table format: csv (stiffness.csv) or json "
                                                     "(stiffness.json, the same rows as objects)"),
-    data: Optional[Path] = typer.Option(None, help="measured data CSV to overlay on the plot (or the shipped "
-                                                   "example measured_dynamic_stiffness.csv)"),
+    data: Optional[Path] = typer.Option(None, help="measured data (CSV or .xlsx) to overlay on the plot (or the "
+                                                   "shipped example measured_dynamic_stiffness.csv)"),
+    columns: Optional[str] = cli_data.columns_option(),
+    sheet: Optional[str] = cli_data.sheet_option(),
+    data_amplitude: Optional[str] = cli_data.amplitude_option("--data-amplitude"),
     points_per_period: Optional[int] = typer.Option(None, "--points-per-period",
                                                     help="RK4/GL steps per period N_h (16 to 65536)"),
     tolerance: Optional[float] = typer.Option(None, help="steady-state tolerance, 0 < tol < 1 "
@@ -154,8 +157,9 @@ def run(
             flags = {"--points-per-period": points_per_period, "--tolerance": tolerance,
                      "--max-periods": max_periods, "--history": history}
             data = _data_file(data, quiet)
+            data_opts = cli_data.DataOptions(columns, sheet, data_amplitude)
             setup = cli_run.setup_run(model_file, amplitudes, freqs, method, set_, data, flags, solver_setting,
-                                      n_jobs, chunk_rows, max_memory, quiet)
+                                      n_jobs, chunk_rows, max_memory, quiet, data_options=data_opts)
             say_note(setup.model.source.note, quiet)
             cli_run.check_out_dir(out_dir)
             cli_run.announce_run(setup, model_file, quiet, verbose)
@@ -374,7 +378,12 @@ def validate(
 def plot(
     stiffness: Path = typer.Argument(..., help="stiffness.csv or stiffness.json written by 'bushframe run' "
                                                "(or any data file in a format 'run --data' reads)"),
-    data: Optional[Path] = typer.Option(None, help="measured data CSV to overlay (crosses)"),
+    data: Optional[Path] = typer.Option(None, help="measured data (CSV or .xlsx) to overlay (crosses); the RMS error "
+                                                   "of eq. (13) at the common points is printed"),
+    columns: Optional[str] = cli_data.columns_option(),
+    sheet: Optional[str] = cli_data.sheet_option(),
+    data_amplitude: Optional[str] = cli_data.amplitude_option(),
+    k0: Optional[str] = cli_data.k0_option("else the RMS error is not printed"),
     out_png: Optional[Path] = typer.Option(None, "--out", help="PNG file to write (default: next to STIFFNESS, "
                                                                "same name with .png)"),
     model: Optional[str] = typer.Option(None, help="model to plot when the file holds several"),
@@ -400,9 +409,12 @@ def plot(
         curves = load_curves(stiffness, model=model)
         measured = None
         data = _data_file(data, quiet)
+        data_opts = cli_data.DataOptions(columns, sheet, data_amplitude, k0)
         if data is not None:
-            from .data import load_measured  # noqa: PLC0415
-            measured = load_measured(data)
+            measured = cli_data.load_data(data, data_opts)
+        elif any(v is not None for v in (columns, sheet, data_amplitude, k0)):
+            raise InputError("--columns, --sheet, --amplitude and --k0 describe the --data file, which is not "
+                             "given", file="command line", hint="add --data FILE or drop them")
         target = out_png or stiffness.with_suffix(".png")
         if target.suffix.lower() != ".png":
             raise InputError(f"--out {str(target)!r}: the plot is a PNG file", file="command line",
@@ -411,6 +423,22 @@ def plot(
     if not quiet:
         err.print(f"plotted {len(curves.K)} points of model {curves.model} ({len(np.unique(curves.amplitude_pp_m))} "
                   f"amplitude(s)) to {target}")
+        if measured is not None:
+            _say_plot_rms(curves, measured, data_opts)
+
+
+def _say_plot_rms(curves, measured, data_opts) -> None:
+    """The RMS error of the plotted curves against the data (or why it is not printed)."""
+    if measured.K0 is None:
+        err.print(f"RMS error not printed: no K0 was given ({cli_data.K0_PLACES})")
+        return
+    rms = cli_data.rms_against(curves, measured, measured.K0)
+    if not rms:
+        err.print("RMS error not printed: the curves and the data share no (amplitude, frequency) point")
+        return
+    parts = ", ".join(f"{a * 1e3:g} mm {100 * e:.2f} % ({n} points)" for a, (e, n) in rms.items())
+    err.print(f"RMS error (eq. 13, normalised by {cli_data.k0_origin(measured, data_opts, measured.K0, '')}): "
+              f"{parts}")
 
 
 def _register_extensions() -> None:

@@ -14,6 +14,7 @@ from typing import List, Optional
 
 import typer
 
+from .cli_data import DataOptions, amplitude_option, columns_option, k0_option, k0_origin, load_data, sheet_option
 from .cli_support import (EXIT_INTERRUPT, EXIT_NOT_CONVERGED, err, fail, guard, interrupts_deferred, parse_amplitudes,
                           say_note)
 
@@ -65,6 +66,8 @@ class _FitSetup:
     K0 : float or None
         ``--k0`` [N/m].
     method : str
+    data_options : DataOptions
+        ``--columns``, ``--sheet``, ``--amplitude``, ``--k0``.
     settings
         Solver settings of ``method``.
     """
@@ -76,12 +79,12 @@ class _FitSetup:
     K0: float | None
     method: str
     settings: object
+    data_options: DataOptions
 
 
-def _setup_fit(model_file, data, vary, method, max_nfev, amplitudes, k0, set_, points_per_period, tolerance,
-               max_periods) -> _FitSetup:
+def _setup_fit(model_file, data, vary, method, max_nfev, amplitudes, opts: DataOptions, set_, points_per_period,
+               tolerance, max_periods) -> _FitSetup:
     """Model, data, free parameters, method and solver settings of ``bushframe fit``, all checked."""
-    from .data import load_measured  # noqa: PLC0415
     from .errors import InputError  # noqa: PLC0415
     from .fit import default_method, hb_available  # noqa: PLC0415
     from .model import load_model, parse_assignment  # noqa: PLC0415
@@ -90,9 +93,9 @@ def _setup_fit(model_file, data, vary, method, max_nfev, amplitudes, k0, set_, p
     overrides = dict(parse_assignment(s) for s in set_)
     model = load_model(model_file, overrides)
     names = parse_vary(vary)
-    measured = load_measured(data)
+    measured = load_data(data, opts)
     amps = parse_amplitudes(amplitudes) if amplitudes else None
-    K0 = parse_quantity(k0, expected="N/m", file="command line") if k0 else None
+    K0 = parse_quantity(opts.k0, expected="N/m", file="command line") if opts.k0 else None
     if max_nfev is not None and max_nfev < 1:
         raise InputError(f"--max-nfev {max_nfev}: must be at least 1", file="command line")
     meth = method or default_method(model)
@@ -102,7 +105,7 @@ def _setup_fit(model_file, data, vary, method, max_nfev, amplitudes, k0, set_, p
         raise InputError("method 'hb' is not available: bushframe.solvers.hb cannot be imported",
                          file="command line", hint="use --method rk4gl")
     settings = _settings(model, meth, points_per_period, tolerance, max_periods)
-    return _FitSetup(model, names, measured, amps, K0, meth, settings)
+    return _FitSetup(model, names, measured, amps, K0, meth, settings, opts)
 
 
 def _fit_progress(quiet: bool, verbose: bool):
@@ -130,13 +133,15 @@ def _fit_progress(quiet: bool, verbose: bool):
     return progress
 
 
-def _report_fit(res, paths: dict, quiet: bool) -> None:
-    """Per fit: the stop reason, RMS errors and parameters; the files written; exit 3 unless every fit succeeded."""
+def _report_fit(res, paths: dict, quiet: bool, k0_text: str) -> None:
+    """Per fit: the stop reason, RMS errors (and the K0 that normalises them) and parameters; the files written;
+    exit 3 unless every fit succeeded."""
     from .fit import PerAmplitudeFit  # noqa: PLC0415
     from .parameters import amplitude_key  # noqa: PLC0415
 
     parts = res.results.items() if isinstance(res, PerAmplitudeFit) else [(None, res)]
     if not quiet:
+        err.print(f"RMS errors normalised by {k0_text}")
         for a, r in parts:
             head = f"[{amplitude_key(a)}] " if a is not None else ""
             err.print(f"{head}{r.message} after {r.iterations} iterations, {r.nfev} evaluations "
@@ -160,8 +165,11 @@ def _report_fit(res, paths: dict, quiet: bool) -> None:
 def fit_command(
     model_file: Path = typer.Argument(..., help="model file (YAML), e.g. model_defs/II.yaml, or the name of a "
                                                 "shipped model (bushframe models), e.g. II"),
-    data: Path = typer.Option(..., "--data", help="measured dynamic stiffness CSV (or the shipped example "
-                                                  "measured_dynamic_stiffness.csv)"),
+    data: Path = typer.Option(..., "--data", help="measured dynamic stiffness: a CSV file or an .xlsx workbook "
+                                                  "(or the shipped example measured_dynamic_stiffness.csv)"),
+    columns: Optional[str] = columns_option(),
+    sheet: Optional[str] = sheet_option(),
+    data_amplitude: Optional[str] = amplitude_option(),
     vary: Optional[str] = typer.Option(None, help="free parameters, comma list (overrides 'vary: true' of the "
                                                   "model file); a table name frees all its entries, "
                                                   "A_x@0.1mm one entry"),
@@ -172,8 +180,7 @@ def fit_command(
     out_dir: Path = typer.Option(Path("fit-out"), "--out", help="output folder"),
     max_nfev: Optional[int] = typer.Option(None, "--max-nfev", help="most residual evaluations per fit"),
     amplitudes: Optional[str] = typer.Option(None, help="fit only these peak-to-peak amplitudes [mm], comma list"),
-    k0: Optional[str] = typer.Option(None, "--k0", help="static stiffness K0 for the error norm "
-                                                       "(default: the data set's, else k_r), e.g. '1200 N/mm'"),
+    k0: Optional[str] = k0_option("else k_r of the model"),
     set_: List[str] = typer.Option([], "--set", help="NAME=VALUE start-value override, repeatable"),
     points_per_period: Optional[int] = typer.Option(None, "--points-per-period",
                                                     help="RK4/GL steps per period N_h (fit default 64)"),
@@ -204,7 +211,8 @@ def fit_command(
         found = resolve_data(data)
         say_note(found.note, quiet)
         data = found.path
-        setup = _setup_fit(model_file, data, vary, method, max_nfev, amplitudes, k0, set_, points_per_period,
+        opts = DataOptions(columns, sheet, data_amplitude, k0)
+        setup = _setup_fit(model_file, data, vary, method, max_nfev, amplitudes, opts, set_, points_per_period,
                            tolerance, max_periods)
         say_note(setup.model.source.note, quiet)
         if not quiet:
@@ -221,12 +229,25 @@ def fit_command(
     except KeyboardInterrupt:
         err.print("interrupted")
         raise typer.Exit(EXIT_INTERRUPT)
-    _report_fit(res, paths, quiet)
+    _report_fit(res, paths, quiet, k0_origin(setup.measured, setup.data_options, _fit_k0(res), "k_r of the model"))
+
+
+def _fit_k0(res) -> float:
+    """The K0 [N/m] the fit's RMS errors are normalised by."""
+    from .fit import PerAmplitudeFit  # noqa: PLC0415
+
+    return next(iter(res.results.values())).K0 if isinstance(res, PerAmplitudeFit) else res.K0
 
 
 def study_command(
-    data: Path = typer.Option(..., "--data", help="measured dynamic stiffness CSV (or the shipped example "
-                                                  "measured_dynamic_stiffness.csv)"),
+    data: Path = typer.Option(..., "--data", help="measured dynamic stiffness: a CSV file or an .xlsx workbook "
+                                                  "(or the shipped example measured_dynamic_stiffness.csv)"),
+    columns: Optional[str] = columns_option(),
+    sheet: Optional[str] = sheet_option(),
+    data_amplitude: Optional[str] = amplitude_option(),
+    k0: Optional[str] = typer.Option(None, "--k0", help="static stiffness K0 that normalises the RMS errors, "
+                                                       "e.g. '1200 N/mm' (default: the data file's; the study "
+                                                       "needs one)"),
     out_dir: Path = typer.Option(Path("study-out"), "--out", help="output folder (report.md and figures)"),
     quick: bool = typer.Option(False, "--quick", help="fewer frequencies, iterations and time steps (smoke run)"),
     method: Optional[str] = typer.Option(None, help="evaluation of the nonlinear models: hb or rk4gl "
@@ -257,7 +278,10 @@ def study_command(
             found = resolve_data(data)
             say_note(found.note, quiet)
             data = found.path
-            res = run_study(data, out_dir, quick=quick, method=method, models_dir=models, log=log)
+            measured = load_data(data, DataOptions(columns, sheet, data_amplitude, k0))
+            if measured.K0 is not None:
+                log(f"RMS errors normalised by {k0_origin(measured, DataOptions(k0=k0), measured.K0, '')}")
+            res = run_study(measured, out_dir, quick=quick, method=method, models_dir=models, log=log)
     except (BushframeError, KeyError) as exc:
         fail(exc)
     except KeyboardInterrupt:

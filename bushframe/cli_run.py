@@ -187,9 +187,12 @@ def check_run_options(fmt: str, method: str | None, jobs: int) -> int:
 
 
 def setup_run(model_file, amplitudes, freqs, method, set_, data, flags: dict, solver_settings: list[str],
-              n_jobs, chunk_rows, max_memory, quiet) -> RunSetup:
-    """Model, grid, data, method, solver settings and chunk plan of ``bushframe run``, all checked."""
-    from .data import load_measured  # noqa: PLC0415
+              n_jobs, chunk_rows, max_memory, quiet, data_options=None) -> RunSetup:
+    """Model, grid, data, method, solver settings and chunk plan of ``bushframe run``, all checked.
+
+    ``data_options``: the :class:`~bushframe.cli_data.DataOptions` of ``--data`` (``--columns`` ...).
+    """
+    from .cli_data import DataOptions, load_data  # noqa: PLC0415
     from .model import load_model, parse_assignment_text  # noqa: PLC0415
     from .sweep import check_grid, plan_chunks  # noqa: PLC0415
 
@@ -197,7 +200,11 @@ def setup_run(model_file, amplitudes, freqs, method, set_, data, flags: dict, so
     model = load_model(model_file, overrides)
     amps = parse_amplitudes(amplitudes)
     fr = parse_freqs(freqs)
-    measured = load_measured(data) if data else None
+    opts = data_options or DataOptions()
+    if data is None and any(v is not None for v in (opts.columns, opts.sheet, opts.amplitude)):
+        raise InputError("--columns, --sheet and --data-amplitude describe the --data file, which is not given",
+                         file="command line", hint="add --data FILE or drop them")
+    measured = load_data(data, opts) if data else None
     meth = method or model.default_method()
     settings = _solver_settings(model, meth, flags, solver_settings, quiet)
     limit = parse_size(max_memory) if max_memory is not None else None

@@ -100,10 +100,19 @@ def test_real_imag_format_with_model_and_converged(tmp_path):
     assert data.frequency_hz == pytest.approx([1.0, 4.0])
 
 
-def test_real_imag_preferred_over_polar_columns(tmp_path):
-    path = write(tmp_path, "amplitude_pp_mm,frequency_hz,stiffness_magnitude_n_per_mm,"
-                           "loss_angle_deg,k_real_n_per_m,k_imag_n_per_m\n0.1,1,999,9,1e6,1e5\n")
-    assert load_measured(path).K[0] == pytest.approx(1e6 + 1e5j)
+def test_real_imag_used_and_checked_against_polar_columns(tmp_path):
+    K = 1e6 + 1e5j
+    mag, deg = abs(K) / 1e3, math.degrees(np.angle(K))
+    head = "amplitude_pp_mm,frequency_hz,stiffness_magnitude_n_per_mm,loss_angle_deg,k_real_n_per_m,k_imag_n_per_m\n"
+    path = write(tmp_path, head + f"0.1,1,{mag:.6f},{deg:.6f},1e6,1e5\n")
+    assert load_measured(path).K[0] == K                       # K', K'' exactly, not the rounded polar pair
+    path = write(tmp_path, head + f"0.1,1,{mag:.6f},{deg:.6f},1e6,1e5\n0.1,2,999,9,1e6,1e5\n")
+    err = raises_at(path, 3, "disagree", "'k_real_n_per_m'", "'loss_angle_deg'")
+    assert "--columns" in err.hint
+    # mapping one pair: the other is ignored
+    assert load_measured(path, columns="storage=k_real_n_per_m,loss=k_imag_n_per_m").K[1] == K
+    assert load_measured(path, columns="magnitude=stiffness_magnitude_n_per_mm,angle=loss_angle_deg").K[1] == \
+        pytest.approx(999e3 * np.exp(1j * math.radians(9)))
 
 
 def test_several_models_need_a_choice(tmp_path):
@@ -252,7 +261,7 @@ def test_empty_file(tmp_path, text, message):
 def test_missing_columns(tmp_path, header, missing):
     path = write(tmp_path, f"# K0: 1 N/m\n{header}\n1,2,3\n")
     err = raises_at(path, 2, "missing column", missing, header.split(",")[0])
-    assert "accepted column sets" in err.hint and "k_real_n_per_m" in err.hint
+    assert "are recognised" in err.hint and "k_real_n_per_m" in err.hint and "--columns" in err.hint
     assert ENG_HEADER.replace(",", ", ") in err.hint
 
 
@@ -272,10 +281,10 @@ def test_duplicate_header_column(tmp_path):
     ("0.1,,1000,3", ("empty value", "frequency_hz")),
     ("0.1,1,1000,nan", ("non-finite", "'nan'", "loss_angle_deg")),
     ("0.1,1,inf,3", ("non-finite", "'inf'", "stiffness_magnitude_n_per_mm")),
-    ("0.1,0,1000,3", ("frequency_hz must be positive", "'0'")),
-    ("0.1,-2,1000,3", ("frequency_hz must be positive", "'-2'")),
-    ("-0.1,1,1000,3", ("amplitude_pp_mm must be positive", "'-0.1'")),
-    ("0.1,1,0,3", ("stiffness_magnitude_n_per_mm must be positive", "'0'")),
+    ("0.1,0,1000,3", ("'frequency_hz' must be positive", "'0'")),
+    ("0.1,-2,1000,3", ("'frequency_hz' must be positive", "'-2'")),
+    ("-0.1,1,1000,3", ("'amplitude_pp_mm' must be positive", "'-0.1'")),
+    ("0.1,1,0,3", ("'stiffness_magnitude_n_per_mm' must be positive", "'0'")),
     ("0.1,1,1000", ("3 values", "4 columns")),
     ("0.1,1,1000,3,7", ("5 values", "4 columns")),
 ])

@@ -60,7 +60,8 @@ def _prepare(data, out_dir, quick, method, models_dir, options, log) -> StudyRun
     measured = data if isinstance(data, MeasuredData) else load_measured(data)
     if measured.K0 is None:
         raise InputError("the data set gives no static stiffness K0", file=measured.source or None,
-                         hint="add '# K0: 1.2e6 N/m' to the CSV or a <stem>.meta.yaml sidecar with K0")
+                         hint="give --k0 (e.g. --k0 1200N/mm), add '# K0: 1.2e6 N/m' above the table or a "
+                              "<stem>.meta.yaml sidecar with K0")
     used = thin(measured, opts.freq_stride)
     mdir = find_models_dir(models_dir)
     models = {n: load_model(mdir / f"{n}.yaml") for n in MODEL_NAMES}
