@@ -37,13 +37,17 @@ from .errors import InputError
 if TYPE_CHECKING:  # annotations only: writing a table needs no solver machinery
     from .sweep import SweepResult
 
-__all__ = ["jsonable", "CSV_COLUMNS", "FORMATS", "atomic_write", "stiffness_csv_text", "stiffness_json_text",
+__all__ = ["jsonable", "CSV_COLUMNS", "DISTORTION_COLUMNS", "FORMATS", "atomic_write", "stiffness_csv_text", "stiffness_json_text",
            "stiffness_rows", "write_results", "write_partial", "clear_partial", "partial_paths",
            "run_record"]
 
-#: Columns of stiffness.csv, in order (also the keys of the rows of stiffness.json).
+#: Columns of stiffness.csv, in order (also the keys of the rows of stiffness.json). The last three, the
+#: harmonic distortion of F_T (:mod:`bushframe.harmonics`), are empty for a method without harmonics (tf).
 CSV_COLUMNS = ("model", "amplitude_pp_mm", "frequency_hz", "stiffness_magnitude_n_per_mm",
-               "loss_angle_deg", "k_real_n_per_m", "k_imag_n_per_m", "converged")
+               "loss_angle_deg", "k_real_n_per_m", "k_imag_n_per_m", "converged",
+               "thd_percent", "harmonic_ratio_2", "harmonic_ratio_3")
+#: The harmonic-distortion columns of :data:`CSV_COLUMNS`.
+DISTORTION_COLUMNS = CSV_COLUMNS[-3:]
 
 #: Output formats of the stiffness table.
 FORMATS = ("csv", "json")
@@ -118,6 +122,9 @@ def stiffness_rows(res: SweepResult, rows: np.ndarray | None = None) -> list[dic
 
     ``rows`` defaults to the computed rows (all of a complete sweep).
     """
+    from .harmonics import distortion  # noqa: PLC0415
+
+    dist = distortion(res)
     out = []
     for i in _rows(res, rows):
         K = complex(res.K[i])
@@ -128,8 +135,11 @@ def stiffness_rows(res: SweepResult, rows: np.ndarray | None = None) -> list[dic
             good = all(vals)
         if not good:
             vals = ["", "", "", ""]
+        harm = ["", "", ""] if dist is None or not good else \
+            [_num(float(dist[c][i]), ".6g") for c in DISTORTION_COLUMNS]
         out.append(dict(zip(CSV_COLUMNS, [res.model, f"{res.amplitude_pp_m[i] * 1e3:.6g}",
-                                          f"{res.frequency_hz[i]:.6g}", *vals, "true" if good else "false"])))
+                                          f"{res.frequency_hz[i]:.6g}", *vals, "true" if good else "false",
+                                          *harm])))
     return out
 
 
@@ -152,9 +162,8 @@ def stiffness_json_text(res: SweepResult, rows: np.ndarray | None = None) -> str
     objs = []
     for r in stiffness_rows(res, rows):
         o = {"model": r["model"]}
-        for c in CSV_COLUMNS[1:-1]:
-            o[c] = float(r[c]) if r[c] != "" else None
-        o["converged"] = r["converged"] == "true"
+        for c in CSV_COLUMNS[1:]:
+            o[c] = (r[c] == "true") if c == "converged" else float(r[c]) if r[c] != "" else None
         objs.append(o)
     return json.dumps(objs, indent=1, allow_nan=False) + "\n"
 
@@ -223,7 +232,7 @@ def run_record(res: SweepResult, model, extra: dict | None = None) -> dict:
         "python": platform.python_version(),
         "numpy": np.__version__,
         "model": {"name": model.name, "file": os.path.abspath(model.path) if model.path != "<python>" else model.path,
-                  "sha256": model.sha256, "pressure_datum": model.pressure_datum},
+                  "sha256": model.sha256, "pressure_datum": model.pressure_datum, "linear": model.is_linear()},
         "parameters_si": model.parameters.as_si(),
         "overrides_si": dict(model.overrides or {}),
         "solver": res.settings,

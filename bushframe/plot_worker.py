@@ -34,6 +34,9 @@ def plot_request(res, data=None, title=None) -> dict:
     req = {"model": res.model, "method": getattr(res, "method", ""), "title": title,
            "amplitude_pp_m": np.asarray(res.amplitude_pp_m), "frequency_hz": np.asarray(res.frequency_hz),
            "K": np.asarray(res.K), "done": None if getattr(res, "done", None) is None else np.asarray(res.done)}
+    from .plotting import thd_of  # noqa: PLC0415 - plotting imports matplotlib only when drawing
+
+    req["thd_percent"] = thd_of(res)
     if data is not None:
         req["data"] = {"amplitude_pp_m": np.asarray(data.amplitude_pp_m),
                        "frequency_hz": np.asarray(data.frequency_hz), "K": np.asarray(data.K)}
@@ -113,6 +116,7 @@ class _Curves:
         self.model, self.method = req["model"], req["method"]
         self.amplitude_pp_m, self.frequency_hz, self.K = req["amplitude_pp_m"], req["frequency_hz"], req["K"]
         self.done = req["done"]
+        self.thd_percent = req.get("thd_percent")
 
     def at_amplitude(self, a_m: float):
         import numpy as np  # noqa: PLC0415

@@ -15,15 +15,38 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["stiffness_figure", "stiffness_figure_png", "Curves", "load_curves"]
+__all__ = ["stiffness_figure", "stiffness_figure_png", "Curves", "load_curves", "thd_of", "THD_PANEL_MIN"]
 
 #: figure size [in] and the margins of the two stacked axes (fixed: no layout pass at draw time)
 _FIGSIZE = (7.5, 7.0)
 _MARGINS = {"left": 0.105, "right": 0.975, "bottom": 0.075, "top": 0.955, "hspace": 0.07}
+#: with a THD panel: three stacked axes
+_FIGSIZE_THD = (7.5, 9.0)
+_MARGINS_THD = {"left": 0.105, "right": 0.975, "bottom": 0.06, "top": 0.965, "hspace": 0.07}
+#: THD [%] above which a result gets a THD panel: below it the harmonics are rounding noise (a linear model)
+THD_PANEL_MIN = 1e-3
+
+
+def thd_of(res) -> np.ndarray | None:
+    """THD of F_T per row [%] of a sweep result or curves (NaN where none), or None without harmonics."""
+    thd = getattr(res, "thd_percent", None)
+    if thd is None and hasattr(res, "diagnostics"):
+        from .harmonics import distortion  # noqa: PLC0415
+
+        dist = distortion(res)
+        thd = None if dist is None else dist["thd_percent"]
+    if thd is None:
+        return None
+    thd = np.asarray(thd, dtype=float)
+    return thd if np.nanmax(np.where(np.isfinite(thd), thd, -1.0)) > THD_PANEL_MIN else None
 
 
 def stiffness_figure(res, data=None, title: str | None = None):
-    """Magnitude [N/mm] and loss angle [deg] against frequency [Hz], one curve per amplitude.
+    """Magnitude [N/mm], loss angle [deg] and (nonlinear results) THD [%] against frequency [Hz], per amplitude.
+
+    The THD panel (:mod:`bushframe.harmonics`: harmonics 2 to 5 of F_T) is
+    drawn when the result has THD values above :data:`THD_PANEL_MIN`, that is
+    for a nonlinear model solved by a method with harmonics (hb, rk4gl).
 
     Parameters
     ----------
@@ -35,9 +58,11 @@ def stiffness_figure(res, data=None, title: str | None = None):
     import matplotlib  # noqa: PLC0415 - on demand (see the module docstring)
     from matplotlib.figure import Figure  # noqa: PLC0415
 
-    fig = Figure(figsize=_FIGSIZE)
-    ax1, ax2 = fig.subplots(2, 1, sharex=True)
-    fig.subplots_adjust(**_MARGINS)
+    thd = thd_of(res)
+    fig = Figure(figsize=_FIGSIZE if thd is None else _FIGSIZE_THD)
+    axes = fig.subplots(2 if thd is None else 3, 1, sharex=True)
+    ax1, ax2 = axes[0], axes[1]
+    fig.subplots_adjust(**(_MARGINS if thd is None else _MARGINS_THD))
     amps = np.unique(res.amplitude_pp_m)
     colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
     for j, a in enumerate(amps):
@@ -51,6 +76,8 @@ def stiffness_figure(res, data=None, title: str | None = None):
         marker = "-" if len(f) > 1 else "o"
         ax1.plot(f[order], np.abs(K) / 1e3, marker, color=c, label=f"{res.model}, {a * 1e3:g} mm")
         ax2.plot(f[order], np.degrees(np.angle(K)), marker, color=c)
+        if thd is not None:
+            axes[2].plot(f[order], thd[sel][order], marker, color=c)
         if data is not None:
             sel_d = np.isclose(data.amplitude_pp_m, a, rtol=1e-9)
             if np.any(sel_d):
@@ -59,9 +86,11 @@ def stiffness_figure(res, data=None, title: str | None = None):
                 ax2.plot(data.frequency_hz[sel_d], np.degrees(np.angle(data.K[sel_d])), "x", color=c, ms=4)
     ax1.set_ylabel("|K| [N/mm]")
     ax2.set_ylabel("loss angle [deg]")
-    ax2.set_xlabel("frequency [Hz]")
-    ax1.grid(True, alpha=0.3)
-    ax2.grid(True, alpha=0.3)
+    if thd is not None:
+        axes[2].set_ylabel("THD of F_T, k = 2..5 [%]")
+    axes[-1].set_xlabel("frequency [Hz]")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
     ax1.legend(fontsize=8, ncol=2)
     ax1.set_title(title or f"Dynamic stiffness of model {res.model}" + (f" ({res.method})" if res.method else ""))
     return fig
@@ -87,6 +116,7 @@ class Curves:
     amplitude_pp_m: np.ndarray
     frequency_hz: np.ndarray
     K: np.ndarray
+    thd_percent: np.ndarray | None = None
 
     def at_amplitude(self, a_m: float) -> np.ndarray:
         return np.isclose(self.amplitude_pp_m, a_m, rtol=1e-9, atol=0)
@@ -146,23 +176,29 @@ def load_curves(path, model: str | None = None) -> Curves:
             if not (a > 0 and f > 0 and math.isfinite(a) and math.isfinite(f)
                     and math.isfinite(k.real) and math.isfinite(k.imag)):
                 raise InputError(f"item {i}: amplitude and frequency must be positive, K finite", file=name)
-            rows.append((a, f, k))
+            thd = it.get("thd_percent")
+            rows.append((a, f, k, float(thd) if isinstance(thd, (int, float)) else np.nan))
         if len(models) > 1:
             raise InputError(f"the file holds several models ({', '.join(sorted(models))})", file=name,
                              hint="choose one with --model")
         if not rows:
             raise InputError("no converged rows to plot" + (f" of model {model!r}" if model else ""), file=name)
-        a, f, k = (np.array(v) for v in zip(*rows))
-        return Curves(next(iter(models)) or "?", _method_from_record(name), a, f, k)
+        a, f, k, thd = (np.array(v) for v in zip(*rows))
+        return Curves(next(iter(models)) or "?", _method_from_record(name), a, f, k,
+                      thd if np.isfinite(thd).any() else None)
     d = load_measured(name, model=model)
-    label = model
+    label, thd = model, None
+    try:
+        with open(name, encoding="utf-8-sig", newline="") as fh:
+            rows = list(csv.DictReader(line for line in fh if not line.lstrip().startswith("#")))
+    except (OSError, UnicodeDecodeError, csv.Error):
+        rows = []
     if label is None:
-        try:
-            with open(name, encoding="utf-8-sig", newline="") as fh:
-                rd = csv.DictReader(line for line in fh if not line.lstrip().startswith("#"))
-                first = next(rd, None)
-                label = (first or {}).get("model") or os.path.splitext(os.path.basename(name))[0]
-        except OSError:
-            label = os.path.basename(name)
+        label = (rows[0] if rows else {}).get("model") or os.path.splitext(os.path.basename(name))[0]
+    if rows and "thd_percent" in rows[0]:          # bushframe's stiffness.csv: the rows load_measured kept
+        kept = [r for r in rows if (model is None or r.get("model") == model)
+                and str(r.get("converged", "true")).strip().lower() in ("true", "1", "yes", "y", "t")]
+        values = np.array([float(r["thd_percent"]) if r["thd_percent"] else np.nan for r in kept])
+        thd = values if len(values) == len(d) and np.isfinite(values).any() else None
     return Curves(str(label), _method_from_record(name), np.asarray(d.amplitude_pp_m), np.asarray(d.frequency_hz),
-                  np.asarray(d.K))
+                  np.asarray(d.K), thd)

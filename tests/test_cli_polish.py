@@ -62,8 +62,10 @@ def test_format_json_has_the_same_rows_as_csv(tmp_path):
     for r, o in zip(rows, objs):
         assert list(o) == list(r)
         assert o["model"] == r["model"] and o["converged"] is (r["converged"] == "true")
-        for k in list(r)[1:-1]:
-            assert o[k] == pytest.approx(float(r[k]), rel=1e-12)
+        for k in list(r)[1:]:
+            if k == "converged":
+                continue
+            assert o[k] == (pytest.approx(float(r[k]), rel=1e-12) if r[k] != "" else None)
     assert json.loads((b / "run.json").read_text())["outputs"]["stiffness.json"]
 
 

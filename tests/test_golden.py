@@ -46,3 +46,17 @@ def test_compare_detects_a_change():
     assert any("K differs" in p for p in golden.compare(rec, moved))
     flipped = dict(rec, converged=[not rec["converged"][0]] + rec["converged"][1:])
     assert "converged flags differ" in golden.compare(rec, flipped)
+
+
+def test_compare_checks_the_recorded_csv_columns_and_allows_added_ones():
+    """A cell of a recorded column that changes is a difference; a column added after the record is not."""
+    rec = _recorded("quick")["IV-1:hb"]
+    lines = rec["csv"].splitlines()
+    added = dict(rec, csv="\n".join([lines[0] + ",extra"] + [l + ",1" for l in lines[1:]]) + "\n")
+    assert golden.compare(rec, added) == []
+    cells = lines[1].split(",")
+    cells[3] = cells[3][:-1] + ("1" if cells[3][-1] != "1" else "2")
+    changed = dict(rec, csv="\n".join([lines[0], ",".join(cells)] + lines[2:]) + "\n")
+    assert golden.compare(rec, changed) == ["stiffness.csv text differs"]
+    dropped = dict(rec, csv="\n".join(",".join(l.split(",")[:-1]) for l in lines) + "\n")
+    assert golden.compare(rec, dropped) == ["stiffness.csv text differs"]

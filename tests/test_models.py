@@ -61,7 +61,8 @@ def test_every_model_file_runs_through_the_cli(name, tmp_path):
     assert res.exit_code == 0, res.output
     rows = list(csv.DictReader(open(out / "stiffness.csv")))
     assert list(rows[0]) == ["model", "amplitude_pp_mm", "frequency_hz", "stiffness_magnitude_n_per_mm",
-                             "loss_angle_deg", "k_real_n_per_m", "k_imag_n_per_m", "converged"]
+                             "loss_angle_deg", "k_real_n_per_m", "k_imag_n_per_m", "converged",
+                             "thd_percent", "harmonic_ratio_2", "harmonic_ratio_3"]
     assert len(rows) == 4 and all(r["converged"] == "true" and r["model"] == name for r in rows)
     for r in rows:
         K = complex(float(r["k_real_n_per_m"]), float(r["k_imag_n_per_m"]))

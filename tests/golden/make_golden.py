@@ -83,9 +83,26 @@ def compare(old: dict, new: dict, rtol: float = 1e-12) -> list[str]:
         rel = np.abs(Ko[both] - Kn[both]) / np.abs(Ko[both])
         if rel.max() > rtol:
             problems.append(f"K differs by up to {rel.max():.3g} (relative)")
-    if old["csv"] != new["csv"]:
+    if _csv_columns(new["csv"], _header(old["csv"])) != _csv_columns(old["csv"], _header(old["csv"])):
         problems.append("stiffness.csv text differs")
     return problems
+
+
+def _header(text: str) -> list[str]:
+    return text.split("\n", 1)[0].split(",")
+
+
+def _csv_columns(text: str, columns: list[str]) -> list[list[str]]:
+    """The cells of ``columns`` of a stiffness.csv text (a record compares the columns it was made with:
+    columns added to stiffness.csv later, such as the harmonic distortion, are new values, not changed ones)."""
+    import csv
+    import io
+
+    rows = list(csv.reader(io.StringIO(text)))
+    if not rows or any(c not in rows[0] for c in columns):
+        return [["missing columns"]]
+    idx = [rows[0].index(c) for c in columns]
+    return [[r[i] for i in idx] for r in rows]
 
 
 def main(argv=None) -> int:
