@@ -194,7 +194,8 @@ def fit_command(
 
     Writes OUT/fit.json (values, standard errors, correlations, RMS error per
     amplitude, identifiability), OUT/fitted.yaml (a model file 'bushframe run'
-    accepts; with --per-amplitude OUT/fitted-0.1mm.yaml etc.) and OUT/fit.png.
+    accepts; with --per-amplitude OUT/fitted-0.1mm.yaml etc.), OUT/fit.png and
+    OUT/report.html (the summary with fit.png, one self-contained page).
 
     Examples:
 
@@ -224,12 +225,26 @@ def fit_command(
                       progress=_fit_progress(quiet, verbose))
             with interrupts_deferred():  # the fitted files form one consistent set
                 paths = write_fit(res, out_dir, plot=not no_plot)
+                paths["html"] = _write_fit_html(paths, out_dir, data)
     except (BushframeError, KeyError) as exc:
         fail(exc)
     except KeyboardInterrupt:
         err.print("interrupted")
         raise typer.Exit(EXIT_INTERRUPT)
     _report_fit(res, paths, quiet, k0_origin(setup.measured, setup.data_options, _fit_k0(res), "k_r of the model"))
+
+
+def _write_fit_html(paths: dict, out_dir, data) -> Path:
+    """OUT/report.html: fit.json's summary and parameters, fit.png embedded, provenance (one self-contained file)."""
+    import json  # noqa: PLC0415
+
+    from .output import atomic_write  # noqa: PLC0415
+    from .report_html import fit_report_html  # noqa: PLC0415
+
+    target = Path(out_dir) / "report.html"
+    record = json.loads(Path(paths["json"]).read_text(encoding="utf-8"))
+    atomic_write(target, fit_report_html(record, out_dir, data_file=data))
+    return target
 
 
 def _fit_k0(res) -> float:
@@ -257,7 +272,8 @@ def study_command(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="on an internal error, print the traceback"),
 ):
-    """Reproduce the paper's model comparison on a data set: Tables 2-4 and Figs. 3-16 in OUT/report.md.
+    """Reproduce the paper's model comparison on a data set: Tables 2-4 and Figs. 3-16 in OUT/report.md and
+    OUT/report.html (one self-contained page: figures embedded, contents, provenance).
 
     Example:
 

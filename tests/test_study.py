@@ -51,6 +51,10 @@ def test_study_writes_report_with_tables(quick_study):
     for sub in ("III", "IV-1", "IV-2"):
         assert (out / "fits" / sub / "fitted.yaml").is_file() and (out / "fits" / sub / "fit.json").is_file()
     assert res.elapsed_s > 0 and f"{res.elapsed_s:.1f} s" in text
+    # report.html: the same report in one page, every figure embedded
+    page = (out / "report.html").read_text(encoding="utf-8")
+    assert page.count('<img alt="Fig. ') == 14 and page.count("data:image/png;base64,") == 14
+    assert "Table 4. RMS error of the nonlinear models" in page and 'id="provenance"' in page
 
 
 def test_study_numbers_are_consistent(quick_study):

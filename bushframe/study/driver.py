@@ -8,6 +8,7 @@ from ..errors import InputError
 from ..fit import default_method, default_settings, hb_available
 from ..model import load_model
 from ..output import atomic_write
+from ..report_html import study_report_html
 from ..solvers.rk4gl import RK4GLSettings
 from . import figures
 from .fits import check_iv0, fit_jointly, fit_linear_models, iv1_start, iv2_start, thin
@@ -46,7 +47,9 @@ def run_study(data, out_dir, *, quick: bool = False, method: str | None = None, 
     elapsed = time.perf_counter() - t_start
     checks = rms_checks(run.rms)
     report = run.out / "report.md"
-    atomic_write(report, report_text(run, checks, elapsed))
+    markdown = report_text(run, checks, elapsed)
+    atomic_write(report, markdown)
+    atomic_write(run.out / "report.html", study_report_html(markdown, run.out, run.measured.source or None))
     return StudyResult(report, elapsed, run.rms, checks, run.fits, run.timings, run.figures, run.method)
 
 
