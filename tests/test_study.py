@@ -53,7 +53,13 @@ def test_study_writes_report_with_tables(quick_study):
     assert res.elapsed_s > 0 and f"{res.elapsed_s:.1f} s" in text
     # report.html: the same report in one page, every figure embedded
     page = (out / "report.html").read_text(encoding="utf-8")
-    assert page.count('<img alt="Fig. ') == 14 and page.count("data:image/png;base64,") == 14
+    assert page.count('<img alt="Fig. ') == 14 and page.count("data:image/png;base64,") == 15   # + the THD figure
+    # the THD figure of the fitted IV-1 and IV-2 (harmonics computed by the study's method)
+    assert res.figures["fig_thd"].is_file() and f"]({res.figures['fig_thd'].name})" in text
+    assert "## Harmonic distortion of the fitted nonlinear models" in text
+    for name in ("IV-1", "IV-2"):
+        line = re.search(rf"^- {name}, largest THD: (.*)$", text, re.M)
+        assert line and len(re.findall(r"\d+(?:\.\d+)? mm \d+\.\d+ % at \d+ Hz", line.group(1))) == 4
     assert "Table 4. RMS error of the nonlinear models" in page and 'id="provenance"' in page
 
 

@@ -10,7 +10,7 @@ from ..model import load_model
 from ..output import atomic_write
 from ..report_html import study_report_html
 from ..solvers.rk4gl import RK4GLSettings
-from . import figures
+from . import figures, thd
 from .fits import check_iv0, fit_jointly, fit_linear_models, iv1_start, iv2_start, thin
 from .options import MODEL_NAMES, StudyOptions, StudyResult, StudyRun, find_models_dir
 from .report import report_text, rms_checks
@@ -44,6 +44,7 @@ def run_study(data, out_dir, *, quick: bool = False, method: str | None = None, 
     _nonlinear_models(run)
     figures.iv1_traces(run)
     figures.iv1_sensitivity(run)
+    thd.thd_figure(run)
     elapsed = time.perf_counter() - t_start
     checks = rms_checks(run.rms)
     report = run.out / "report.md"

@@ -135,6 +135,8 @@ class StudyRun:
         ``|F_k| / |F_1|``, k = 2..5, of ``F_T`` of IV-1 at 8 Hz, 2.0 mm.
     sensitivity_notes : list of str
         Remarks on Figs. 6-9 (clipped values, points left out).
+    thd_curves : dict
+        Model -> amplitude [m] -> (f [Hz], THD of F_T [%]) of the THD figure (:mod:`bushframe.study.thd`).
     """
 
     out: Path
@@ -154,6 +156,7 @@ class StudyRun:
     iv0_deviation: float | None = None
     harmonics: np.ndarray | None = None
     sensitivity_notes: list = field(default_factory=list)
+    thd_curves: dict = field(default_factory=dict)
 
     @property
     def K0(self) -> float:

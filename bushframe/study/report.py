@@ -15,6 +15,7 @@ import numpy as np
 
 from .fits import pct
 from .options import TABLE2_ORDER, TABLE2_UNITS, StudyRun
+from .thd import thd_section
 
 __all__ = ["report_text", "rms_checks"]
 
@@ -240,5 +241,5 @@ def report_text(run: StudyRun, checks: dict, elapsed: float) -> str:
     amps = list(run.data.amplitudes())
     sections = (_header(run, elapsed), _table2(run, amps), _table3(run, amps), _table4(run, amps),
                 _min_pressure(run, amps), _checks(run, checks), _joint_fit_parameters(run),
-                _per_amplitude_parameters(run), _iv1_figures(run), _run_time(run, elapsed))
+                _per_amplitude_parameters(run), _iv1_figures(run), thd_section(run), _run_time(run, elapsed))
     return "\n".join(line for lines in sections for line in lines) + "\n"
