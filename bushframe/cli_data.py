@@ -35,7 +35,8 @@ def sheet_option():
 def amplitude_option(*names: str):
     """``--amplitude 0.5mm`` (the peak-to-peak amplitude of a data file without an amplitude column)."""
     return typer.Option(None, *(names or ("--amplitude", "--data-amplitude")),
-                        help="peak-to-peak amplitude of a data file that has no amplitude column, e.g. 0.5mm")
+                        help="peak-to-peak amplitude of a data file that has no amplitude column, with "
+                             "its unit, e.g. 0.5mm")
 
 
 def k0_option(default_text: str):

@@ -212,8 +212,13 @@ def test_sidecar_columns_amplitude_and_sheet(tmp_path):
     assert data.amplitude_pp_m.tolist() == pytest.approx([0.5e-3, 0.5e-3])
     assert data.frequency_hz.tolist() == [2.0, 4.0] and data.K0 == pytest.approx(1.2e6)
     assert load_measured(book, amplitude="1mm").amplitude_pp_m[0] == pytest.approx(1e-3)
+    assert load_measured(book, amplitude=1e-3).amplitude_pp_m[0] == pytest.approx(1e-3)     # Python: SI
     err = raises(book, "no sheet 'Dta'", sheet="Dta")
     assert "'Data'" in err.hint
+    raises(book, "--amplitude '0.5' has no unit", amplitude="0.5")
+    (tmp_path / "one.meta.yaml").write_text("sheet: Data\namplitude: 0.5\ncolumns:\n  frequency: Freq [Hz]\n")
+    err = raises(book, "amplitude 0.5 has no unit")
+    assert (err.file, err.line) == (str(tmp_path / "one.meta.yaml"), 2) and "0.5mm" in err.hint
 
 
 def test_amplitude_option_beside_an_amplitude_column_is_refused(tmp_path):

@@ -75,8 +75,17 @@ class Sidecar:
     sheet: str | None = None
 
 
+def _needs_unit(value, where: str, **place) -> None:
+    """An amplitude is given with its unit: a bare number would be read as metres (SI) and is refused."""
+    if isinstance(value, str) and re.fullmatch(r"\s*[-+0-9.eE]+\s*", value) or \
+            (not isinstance(value, str) and not isinstance(value, bool)):
+        raise InputError(f"{where} {value!r} has no unit", hint="give the peak-to-peak amplitude with its unit, "
+                         "e.g. 0.5mm (a bare number would be metres)", **place)
+
+
 def _sidecar_amplitude(data, loc) -> float:
     line, column = loc.where(("amplitude",))
+    _needs_unit(data["amplitude"], "amplitude", file=loc.file, line=line, column=column)
     value = parse_quantity(data["amplitude"], expected="m", file=loc.file, line=line, column=column)
     if value <= 0:
         raise loc.error(("amplitude",), f"amplitude must be positive, got {data['amplitude']!r}",
@@ -311,6 +320,8 @@ def _mapping(columns, side: Sidecar) -> dict[str, Mapped]:
 def _amplitude_arg(amplitude, side: Sidecar) -> float | None:
     if amplitude is None:
         return side.amplitude_m
+    if isinstance(amplitude, str):
+        _needs_unit(amplitude, "--amplitude", file="command line")
     value = parse_quantity(amplitude, expected="m", file="command line")
     if value <= 0:
         raise InputError(f"--amplitude {amplitude!r} must be positive", file="command line",
@@ -340,7 +351,8 @@ def load_measured(path: str | os.PathLike, *, K0: float | str | None = None, mod
         Worksheet of a workbook (default: the sidecar's ``sheet:``, else the first).
     amplitude : float or str, optional
         Peak-to-peak amplitude of a file without an amplitude column [m] or a
-        quantity string such as ``"0.5 mm"`` (default: the sidecar's ``amplitude:``).
+        quantity string with its unit such as ``"0.5 mm"`` (a string without
+        a unit is refused; default: the sidecar's ``amplitude:``, also with a unit).
 
     Returns
     -------
