@@ -70,8 +70,11 @@ def _rows(res):
 def test_stiffness_csv_columns(iv1):
     hb, _ = iv1
     rows = _rows(hb)
-    for r, thd in zip(rows, distortion(hb)["thd_percent"]):
+    ratios = hb.diagnostics["harmonic_ratio_2_5"]
+    for r, thd, (r2, r3, _, _) in zip(rows, distortion(hb)["thd_percent"], ratios):
         assert float(r["thd_percent"]) == pytest.approx(thd, rel=1e-5)
+        assert float(r["harmonic_ratio_2"]) == pytest.approx(r2, rel=1e-5, abs=1e-300)
+        assert float(r["harmonic_ratio_3"]) == pytest.approx(r3, rel=1e-5)
         r2, r3 = float(r["harmonic_ratio_2"]), float(r["harmonic_ratio_3"])
         assert 100 * np.hypot(r2, r3) <= float(r["thd_percent"]) * (1 + 1e-5)
     linear = load_model(MODEL_DEFS / "II.yaml")
