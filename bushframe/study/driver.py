@@ -8,8 +8,9 @@ from ..errors import InputError
 from ..fit import default_method, default_settings, hb_available
 from ..model import load_model
 from ..output import atomic_write
+from ..report_html import study_report_html
 from ..solvers.rk4gl import RK4GLSettings
-from . import figures
+from . import figures, thd
 from .fits import check_iv0, fit_jointly, fit_linear_models, iv1_start, iv2_start, thin
 from .options import MODEL_NAMES, StudyOptions, StudyResult, StudyRun, find_models_dir
 from .report import report_text, rms_checks
@@ -43,10 +44,13 @@ def run_study(data, out_dir, *, quick: bool = False, method: str | None = None, 
     _nonlinear_models(run)
     figures.iv1_traces(run)
     figures.iv1_sensitivity(run)
+    thd.thd_figure(run)
     elapsed = time.perf_counter() - t_start
     checks = rms_checks(run.rms)
     report = run.out / "report.md"
-    atomic_write(report, report_text(run, checks, elapsed))
+    markdown = report_text(run, checks, elapsed)
+    atomic_write(report, markdown)
+    atomic_write(run.out / "report.html", study_report_html(markdown, run.out, run.measured.source or None))
     return StudyResult(report, elapsed, run.rms, checks, run.fits, run.timings, run.figures, run.method)
 
 
@@ -60,7 +64,8 @@ def _prepare(data, out_dir, quick, method, models_dir, options, log) -> StudyRun
     measured = data if isinstance(data, MeasuredData) else load_measured(data)
     if measured.K0 is None:
         raise InputError("the data set gives no static stiffness K0", file=measured.source or None,
-                         hint="add '# K0: 1.2e6 N/m' to the CSV or a <stem>.meta.yaml sidecar with K0")
+                         hint="give --k0 (e.g. --k0 1200N/mm), add '# K0: 1.2e6 N/m' above the table or a "
+                              "<stem>.meta.yaml sidecar with K0")
     used = thin(measured, opts.freq_stride)
     mdir = find_models_dir(models_dir)
     models = {n: load_model(mdir / f"{n}.yaml") for n in MODEL_NAMES}
