@@ -90,23 +90,39 @@ def _killer(log: Path, state: dict):
     return on_task
 
 
-@pytest.mark.parametrize("kind", ["processes", pytest.param("dask", marks=pytest.mark.slow)])
-def test_killed_worker_costs_only_its_task(study, serial, tmp_path, kind):
-    log = tmp_path / "tasks.log"
+def _run_with_a_kill(study, out: Path, kind: str):
+    """One study run in which the hook SIGKILLs a busy worker; (result, kill state, starts per task)."""
+    log = out.with_suffix(".log")
     state: dict = {}
     backend = ProcessBackend(2) if kind == "processes" else DaskBackend("local", jobs=2)
-    res = run_study(*study, tmp_path / "out", backend=backend, on_task=_killer(log, state), task_log=str(log))
-    assert state.get("victim"), "no worker was solving a task when the first results came in"
-    starts = [line.split() for line in log.read_text().splitlines()]
+    res = run_study(*study, out, backend=backend, on_task=_killer(log, state), task_log=str(log))
     count: dict = {}
-    for task, pid, _ in starts:
+    for task, _pid, _ in (line.split() for line in log.read_text().splitlines()):
         count[int(task)] = count.get(int(task), 0) + 1
+    return res, state, count
+
+
+#: Runs tried until the kill lands while the victim is solving: the hook sees a task as unfinished until the
+#: parent has *received* its result, so now and then the victim had already sent it (about 1 run in 3 on a
+#: loaded machine). Such a run still must lose nothing; it just cannot show the recomputation.
+_KILL_ATTEMPTS = 5
+
+
+@pytest.mark.parametrize("kind", ["processes", pytest.param("dask", marks=pytest.mark.slow)])
+def test_killed_worker_costs_only_its_task(study, serial, tmp_path, kind):
     n_tasks = 6
-    assert sorted(count) == list(range(n_tasks))
-    assert count[state["task"]] == 2   # started on the killed worker, recomputed elsewhere
+    for attempt in range(_KILL_ATTEMPTS):
+        out = tmp_path / f"out{attempt}"
+        res, state, count = _run_with_a_kill(study, out, kind)
+        assert state.get("victim"), "no worker was solving a task when the first results came in"
+        assert sorted(count) == list(range(n_tasks))
+        assert (res.status == "ok").all()
+        _same_outputs(out, serial)   # every variant equal to the uninterrupted run, whenever the kill landed
+        if count[state["task"]] == 2:   # killed while solving: started on the victim, recomputed elsewhere
+            break
+    else:
+        pytest.fail(f"in {_KILL_ATTEMPTS} runs the kill never landed while the victim was solving")
     assert all(c == 1 for t, c in count.items() if t != state["task"])   # nothing else was recomputed
-    assert (res.status == "ok").all()
-    _same_outputs(tmp_path / "out", serial)   # every variant equal to the uninterrupted run
     if kind == "processes":
         assert [loss["pid"] for loss in res.record["worker_losses"]] == [state["victim"]]
 
