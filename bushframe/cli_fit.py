@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import List, Optional
 
+import numpy as np
 import typer
 
 from .cli_support import EXIT_INTERRUPT, EXIT_NOT_CONVERGED, err, fail, guard, interrupts_deferred, parse_amplitudes
@@ -129,7 +130,41 @@ def _fit_progress(quiet: bool, verbose: bool):
     return progress
 
 
-def _report_fit(res, paths: dict, quiet: bool) -> None:
+def _report_one(r, head: str) -> None:
+    """The stop reason, RMS table, static stiffness, parameters, held combinations and warnings of one fit."""
+    from .parameters import amplitude_key  # noqa: PLC0415
+
+    err.print(f"{head}{r.message} after {r.iterations} iterations, {r.nfev} evaluations "
+              f"({r.n_model_evals} parameter sets), {r.elapsed_s:.2f} s")
+    err.print(f"{head}RMS error (eq. 13, K0 = {r.K0:.6g} N/m from the {r.K0_source}):")
+    err.print(f"{head}  | " + " | ".join(f"{amplitude_key(k):>7s}" for k in r.rms) + " |")
+    err.print(f"{head}  | " + " | ".join(f"{100 * v:6.2f}%" if v is not None else "      -" for v in r.rms.values())
+              + " |")
+    if r.static is not None:
+        st = r.static
+        rel = st["relative_error"]
+        err.print(f"{head}static stiffness (datum at 0 Hz, weight {st['weight_points']:g} points, from the "
+                  f"{st['source']}): measured {st['K0_measured_n_per_m']:.6g} N/m, model K(0) "
+                  + (f"{st['K0_model_n_per_m']:.6g} N/m ({100 * rel:+.2f} %)" if rel is not None else "-"))
+    for k, p in r.parameters.items():
+        se = (" (held)" if p.held else f" +- {p.stderr:.3g}" if p.stderr is not None else " (not identifiable)")
+        flag = f" [on {p.at_bound} bound]" if p.at_bound else ""
+        err.print(f"{head}  {k} = {p.value:.6g}{se}{flag}")
+    for pr in r.priors:
+        err.print(f"{head}  prior: {pr['text']}")
+    for note in r.held.values():
+        err.print(f"{head}  held: {note}")
+    for c in r.non_identifiable:
+        if not any(k in r.held for k in c["combination"]):
+            err.print(f"{head}  note: {c['text']}")
+    for n in r.notes:
+        if n.startswith("K0 ="):
+            err.print(f"{head}  note: {n}")
+    for w in r.warnings:
+        err.print(f"{head}warning: {w}")
+
+
+def _report_fit(res, paths: dict, quiet: bool, cv=None) -> None:
     """Per fit: the stop reason, RMS errors and parameters; the files written; exit 3 unless every fit succeeded."""
     from .fit import PerAmplitudeFit  # noqa: PLC0415
     from .parameters import amplitude_key  # noqa: PLC0415
@@ -137,18 +172,10 @@ def _report_fit(res, paths: dict, quiet: bool) -> None:
     parts = res.results.items() if isinstance(res, PerAmplitudeFit) else [(None, res)]
     if not quiet:
         for a, r in parts:
-            head = f"[{amplitude_key(a)}] " if a is not None else ""
-            err.print(f"{head}{r.message} after {r.iterations} iterations, {r.nfev} evaluations "
-                      f"({r.n_model_evals} parameter sets), {r.elapsed_s:.2f} s")
-            eps = ", ".join(f"{amplitude_key(k)} {100 * v:.2f} %" if v is not None else f"{amplitude_key(k)} -"
-                            for k, v in r.rms.items())
-            err.print(f"{head}RMS error (eq. 13): {eps}")
-            for k, p in r.parameters.items():
-                se = f" +- {p.stderr:.3g}" if p.stderr is not None else " (not identifiable)"
-                flag = f" [on {p.at_bound} bound]" if p.at_bound else ""
-                err.print(f"{head}  {k} = {p.value:.6g}{se}{flag}")
-            for c in r.non_identifiable:
-                err.print(f"{head}  note: {c['text']}")
+            _report_one(r, f"[{amplitude_key(a)}] " if a is not None else "")
+        if cv is not None:
+            for line in cv.table():
+                err.print(line)
         err.print("wrote " + ", ".join(str(p) for p in paths.values()))
     bad = [r for _, r in parts if not r.success]
     if bad:
@@ -169,13 +196,34 @@ def fit_command(
     out_dir: Path = typer.Option(Path("fit-out"), "--out", help="output folder"),
     max_nfev: Optional[int] = typer.Option(None, "--max-nfev", help="most residual evaluations per fit"),
     amplitudes: Optional[str] = typer.Option(None, help="fit only these peak-to-peak amplitudes [mm], comma list"),
-    k0: Optional[str] = typer.Option(None, "--k0", help="static stiffness K0 for the error norm "
-                                                       "(default: the data set's, else k_r), e.g. '1200 N/mm'"),
+    k0: Optional[str] = typer.Option(None, "--k0", help="measured static stiffness K0: normalises the error and is a "
+                                                       "datum at 0 Hz (default: the data set's; without one the "
+                                                       "start model's K(0) normalises), e.g. '1200 N/mm'"),
     set_: List[str] = typer.Option([], "--set", help="NAME=VALUE start-value override, repeatable"),
     points_per_period: Optional[int] = typer.Option(None, "--points-per-period",
                                                     help="RK4/GL steps per period N_h (fit default 64)"),
     tolerance: Optional[float] = typer.Option(None, help="RK4/GL steady-state tolerance (fit default 1e-5)"),
     max_periods: Optional[int] = typer.Option(None, "--max-periods", help="RK4/GL periods at most"),
+    static: Optional[bool] = typer.Option(None, "--static/--no-static",
+                                          help="use the measured static stiffness K0 as a datum at 0 Hz (default: "
+                                               "in joint fits, not per amplitude); --no-static: it only normalises "
+                                               "the error"),
+    static_weight: Optional[float] = typer.Option(None, "--static-weight",
+                                                  help="how many measured points K0 counts as (default: the "
+                                                       "points of one amplitude)"),
+    start: str = typer.Option("auto", "--start", help="auto, file, staged or multistart: where the fit starts "
+                                                      "(auto: staged small-signal start and multi-start where the "
+                                                      "solver has sensitivities)"),
+    starts: Optional[int] = typer.Option(None, "--starts", help="starts of the multi-start (default 5 hb, 8 tf)"),
+    prior: List[str] = typer.Option([], "--prior", help="NAME=VALUE+-SD prior on a free parameter, repeatable, "
+                                                        "e.g. 'k_r=1200 N/mm+-10%'"),
+    report_only: bool = typer.Option(False, "--report-only", help="only report combinations the data cannot "
+                                                                   "determine (default: hold one parameter of each)"),
+    jacobian: str = typer.Option("auto", "--jacobian", help="auto (solver sensitivities where available) or fd "
+                                                            "(finite differences)"),
+    cross_validate: bool = typer.Option(False, "--cross-validate", help="also fit on all amplitudes but one and "
+                                                                        "predict the one left out, for each "
+                                                                        "amplitude (fit.json, console, cv.png)"),
     no_plot: bool = typer.Option(False, "--no-plot", help="skip fit.png"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="print every residual evaluation; on an internal error, the traceback"),
@@ -195,24 +243,73 @@ def fit_command(
     from .errors import BushframeError  # noqa: PLC0415
     from .fit import fit, write_fit  # noqa: PLC0415
 
+    cv = None
     try:
         setup = _setup_fit(model_file, data, vary, method, max_nfev, amplitudes, k0, set_, points_per_period,
                            tolerance, max_periods)
+        opts = _fit_options(setup.model, static, static_weight, start, starts, prior, report_only, jacobian)
+        if cross_validate and per_amplitude:
+            from .errors import InputError  # noqa: PLC0415
+
+            raise InputError("--cross-validate needs a joint fit (one parameter set for all amplitudes)",
+                             file="command line", hint="drop --per-amplitude")
         if not quiet:
             err.print(f"fitting model {setup.model.name} ({model_file}) to {data} ({len(setup.measured)} points), "
                       f"method {setup.method}" + (", per amplitude" if per_amplitude else ""))
+        log = (lambda msg: None) if quiet else err.print
+        kwargs = dict(vary=setup.free, method=setup.method, settings=setup.settings, max_nfev=max_nfev, K0=setup.K0,
+                      options=opts)
         with guard(verbose):
-            res = fit(setup.model, setup.measured, vary=setup.free, per_amplitude=per_amplitude, method=setup.method,
-                      settings=setup.settings, max_nfev=max_nfev, K0=setup.K0, amplitudes=setup.amplitudes_m,
-                      progress=_fit_progress(quiet, verbose))
+            t0 = time.perf_counter()
+            res = fit(setup.model, setup.measured, per_amplitude=per_amplitude, amplitudes=setup.amplitudes_m,
+                      progress=_fit_progress(quiet, verbose), log=log, **kwargs)
+            if cross_validate:
+                cv = _cross_validation(setup, res, kwargs, log)
             with interrupts_deferred():  # the fitted files form one consistent set
-                paths = write_fit(res, out_dir, plot=not no_plot)
+                paths = write_fit(res, out_dir, plot=not no_plot, cross_validation=cv)
+            if not quiet:
+                err.print(f"fit finished in {time.perf_counter() - t0:.1f} s")
     except (BushframeError, KeyError) as exc:
         fail(exc)
     except KeyboardInterrupt:
         err.print("interrupted")
         raise typer.Exit(EXIT_INTERRUPT)
-    _report_fit(res, paths, quiet)
+    _report_fit(res, paths, quiet, cv)
+
+
+def _fit_options(model, static, static_weight, start, starts, prior, report_only, jacobian):
+    """The :class:`FitOptions` of the fit flags (bad values: InputError naming the flag)."""
+    from .errors import InputError  # noqa: PLC0415
+    from .fit import FitOptions, parse_prior  # noqa: PLC0415
+
+    checks = {"--start": (start, ("auto", "file", "staged", "multistart")), "--jacobian": (jacobian, ("auto", "fd"))}
+    for flag, (v, allowed) in checks.items():
+        if v not in allowed:
+            raise InputError(f"{flag} {v!r} is unknown", file="command line", hint=f"choose {', '.join(allowed)}")
+    if starts is not None and starts < 1:
+        raise InputError(f"--starts {starts}: must be at least 1", file="command line")
+    if static_weight is not None and not static_weight > 0:
+        raise InputError(f"--static-weight {static_weight}: must be positive", file="command line")
+    return FitOptions(static=static, static_weight=static_weight, start=start, n_starts=starts,
+                      priors=[parse_prior(p, model) for p in prior],
+                      identifiability="report" if report_only else "freeze", jacobian=jacobian)
+
+
+def _cross_validation(setup, res, kwargs, log):
+    """Leave-one-amplitude-out cross-validation of the joint fit ``res`` on the fitted amplitudes."""
+    from dataclasses import replace  # noqa: PLC0415
+
+    from .fit import cross_validate  # noqa: PLC0415
+
+    data = setup.measured
+    if setup.amplitudes_m is not None:
+        keep = np.zeros(len(data), dtype=bool)
+        for a in setup.amplitudes_m:
+            keep |= np.isclose(data.amplitude_pp_m, a, rtol=1e-6, atol=0)
+        data = replace(data, amplitude_pp_m=data.amplitude_pp_m[keep], frequency_hz=data.frequency_hz[keep],
+                       K=data.K[keep])
+    log("cross-validation across amplitudes ...")
+    return cross_validate(setup.model, data, full_fit=res, log=log, **kwargs)
 
 
 def study_command(

@@ -12,8 +12,8 @@ from typer.testing import CliRunner
 from bushframe.cli import app
 from bushframe.data import MeasuredData, load_measured, write_measured_csv
 from bushframe.errors import InputError
-from bushframe.fit import (Evaluator, PerAmplitudeFit, fit, fitted_model_text, hb_available, resolve_vary,
-                           rms_by_amplitude, rms_error, write_fit)
+from bushframe.fit import (Evaluator, FitOptions, PerAmplitudeFit, fit, fitted_model_text, hb_available,
+                           resolve_vary, rms_by_amplitude, rms_error, write_fit)
 from bushframe.model import load_model
 from bushframe.solvers.rk4gl import RK4GLSettings
 from bushframe.solvers import Reason
@@ -77,12 +77,13 @@ def test_fit_rms_matches_eq13():
 # --- recovery of known parameters ------------------------------------------------------
 
 def test_recover_model_II_all_free_reports_the_gauge():
+    """Report only (the fitter before): the invariant combination is reported, its parameters get no stderr."""
     true = load_model(MODELS / "II.yaml")
     data = synthetic(true, [1e-3], FREQS)
     keys = resolve_vary(true)
     assert "A_c" not in keys and len(keys) == 9
     truth = {k: e.value for e in true.parameters.entries() for k in [e.key]}
-    res = fit(away(true, keys), data)
+    res = fit(away(true, keys), data, identifiability="report")
     assert res.success, res.message
     # K of model II is invariant under A_x^2 -> l A_x^2, k_c, eta_c, I_i, R_i -> /l: reported, no stderr
     combos = [c for c in res.non_identifiable if c["kind"] == "non-identifiable"]
@@ -103,6 +104,36 @@ def test_recover_model_II_all_free_reports_the_gauge():
     assert res.rms[1e-3] == pytest.approx(0.005 * np.sqrt(np.mean(np.abs(data.K) ** 2)) / 1e6, rel=0.25)
 
 
+def test_gauge_is_held_with_a_note_and_the_rest_determined():
+    """Handled (the default): one parameter of the invariant combination is held, the note says which and why,
+    and the other parameters of the combination are tied to it; every other parameter gets its stderr."""
+    true = load_model(MODELS / "II.yaml")
+    data = synthetic(true, [1e-3], FREQS)
+    keys = resolve_vary(true)
+    truth = {e.key: e.value for e in true.parameters.entries()}
+    res = fit(away(true, keys), data)
+    assert res.success, res.message
+    gauge = {"A_x", "k_c", "eta_c", "I_i", "R_i"}
+    held_gauge = [k for k, note in res.held.items() if "cannot determine it at all" in note]
+    assert len(held_gauge) == 1, res.held
+    note = res.held[held_gauge[0]]
+    assert held_gauge[0] in gauge and all(f"ln {k}" in note for k in gauge) and "--prior" in note
+    assert res.parameters[held_gauge[0]].held and res.parameters[held_gauge[0]].stderr is None
+    # any other held parameter is held for a weakly determined combination, said in its note
+    for k, n in res.held.items():
+        assert k == held_gauge[0] or "determine it only to a factor" in n
+    # the gauge is fixed: the tied parameters are now determined, and the invariants are those of the truth
+    for k in gauge - set(res.held):
+        assert res.parameters[k].stderr is not None and res.parameters[k].identifiable
+    v = res.values
+    assert v["A_x"] ** 2 * v["k_c"] == pytest.approx(truth["A_x"] ** 2 * truth["k_c"], rel=0.02)
+    assert v["k_c"] / v["I_i"] == pytest.approx(truth["k_c"] / truth["I_i"], rel=0.02)
+    # after holding, nothing is left that the data determine worse than a factor e
+    for k, p in res.parameters.items():
+        if not p.held:
+            assert p.relative_stderr is not None and p.relative_stderr <= 1.0, (k, p.relative_stderr)
+
+
 def test_recover_model_II_identifiable_within_3_sigma():
     true = load_model(MODELS / "II.yaml")
     data = synthetic(true, [5e-4, 2e-3], FREQS, seed=7)
@@ -112,12 +143,12 @@ def test_recover_model_II_identifiable_within_3_sigma():
     assert res.success, res.message
     assert all(p.identifiable and p.stderr is not None for p in res.parameters.values())
     assert_within(res, truth)
-    weak = {k for c in res.non_identifiable for k, w in c["combination"].items() if abs(w) > 0.2}
+    weak = {k for c in res.non_identifiable for k, w in c["combination"].items() if abs(w) > 0.2} | set(res.held)
     for k, p in res.parameters.items():
         assert p.start != pytest.approx(truth[k], rel=0.1)
-        # a large uncertainty always comes with a reported weak combination (here k_c + eta_c s^alpha_c
-        # trades k_c against eta_c as alpha_c -> 0)
-        if p.relative_stderr > 0.5:
+        # a standard error beyond a factor e (1 in ln x) always comes with a weak combination, reported or held
+        # (every direction with a smaller standard deviation bounds each parameter's to it)
+        if p.relative_stderr is None or p.relative_stderr > 1.0:
             assert k in weak, (k, res.non_identifiable)
     for k in ("k_r", "A_x", "R_i"):
         assert res.parameters[k].relative_stderr < 0.05
@@ -126,9 +157,8 @@ def test_recover_model_II_identifiable_within_3_sigma():
     assert np.allclose(np.diag(C), 1.0)
     assert np.allclose(C, C.T, equal_nan=True)
     assert np.nanmax(np.abs(C)) <= 1 + 1e-9
-    # batching: every residual evaluation and every Jacobian is one batched solver call
-    assert res.n_batches <= res.nfev + res.iterations + 2
-    assert res.n_model_evals >= res.nfev + res.iterations * len(keys)
+    # sensitivities: every residual evaluation is one solver call of one set, its Jacobian included
+    assert res.n_batches == res.n_model_evals == res.nfev
 
 
 def _batch_sizes(monkeypatch) -> list:
@@ -142,6 +172,7 @@ def _batch_sizes(monkeypatch) -> list:
         calls.append(prep.B)
         return orig(self, prep, amp, freq, **kw)
 
+
     monkeypatch.setattr(fitmod.Evaluator, "_solve", spy)
     return calls
 
@@ -151,11 +182,23 @@ def test_jacobian_is_one_batched_call(monkeypatch):
     data = synthetic(model, [1e-3], FREQS[::2])
     calls = _batch_sizes(monkeypatch)
     keys = ["k_r", "eta_r", "alpha_c"]
-    res = fit(away(model, keys, 0.1), data, vary=keys)
+    res = fit(away(model, keys, 0.1), data, vary=keys, options=FitOptions.legacy())
     # the Jacobians: batches of n sets x 25 points; the final central one 2n sets
     assert len(keys) * 25 in calls
     assert 2 * len(keys) * 25 in calls
     assert len(calls) == res.n_batches
+
+
+def test_sensitivity_jacobian_needs_no_perturbed_sets(monkeypatch):
+    """With the solver's sensitivities every solver call is one parameter set: residual and Jacobian together."""
+    model = load_model(MODELS / "II.yaml")
+    data = synthetic(model, [1e-3], FREQS[::2])
+    calls = _batch_sizes(monkeypatch)
+    keys = ["k_r", "eta_r", "alpha_c"]
+    res = fit(away(model, keys, 0.1), data, vary=keys, start="file")
+    assert res.success and res.settings["jacobian"] == "solver"
+    assert set(calls) == {25} and len(calls) == res.n_batches == res.n_model_evals
+    assert res.settings["final_jacobian"] == "solver sensitivities"
 
 
 def test_bound_is_flagged():
@@ -278,8 +321,8 @@ def test_unevaluable_start_is_an_input_error(monkeypatch):
     data = synthetic(m, [1e-3], FREQS[::10])
     orig = fitmod.Evaluator._solve
 
-    def failing(self, prep, amp, freq, start=None):
-        res = orig(self, prep, amp, freq, start=start)
+    def failing(self, prep, amp, freq, **kw):
+        res = orig(self, prep, amp, freq, **kw)
         res.fail([0], Reason.NOT_CONVERGED, "no steady state within 3 periods")
         return res
 
@@ -447,11 +490,13 @@ def test_table_entries_perturbed_only_at_their_amplitudes(monkeypatch):
     true = m.with_values({"A_x@0.5mm": 3.2e-3, "A_x@2mm": 3.4e-3})
     data = synthetic(true, amps, FREQS[::5], method="tf")
     calls = _batch_sizes(monkeypatch)
-    res = fit(m, data, vary=["A_x", "k_r"], method="tf")
+    res = fit(m, data, vary=["A_x", "k_r"], method="tf", options=FitOptions.legacy())
     n = len(data)
     # forward Jacobian: k_r at all 40 points + 4 entries x 10 points (not 5 x 40)
     assert n + 4 * (n // 4) in calls
     assert 5 * n not in calls
+    # with sensitivities (the default) each entry's column is dK/dA_x times its interpolation weight
+    res = fit(m, data, vary=["A_x", "k_r"], method="tf")
     for k, v in {"A_x@0.1mm": 3.0e-3, "A_x@0.5mm": 3.2e-3, "A_x@1mm": 3.06e-3, "A_x@2mm": 3.4e-3}.items():
         assert res.values[k] == pytest.approx(v, rel=0.02), k
         assert res.parameters[k].stderr is not None

@@ -83,6 +83,9 @@ class EvalBatch:
         hb only: per set, the final harmonic-balance state of each of the
         ``n`` points (``None`` entries where not evaluated or not converged),
         the warm start of :meth:`Evaluator.evaluate` for nearby sets.
+    dK : dict of str to complex ndarray (P, n), optional
+        With ``sensitivities=``: ``dK/dtheta`` [N/m per SI unit] of every
+        requested parameter name (0 where not ``ok``).
     """
 
     K: np.ndarray
@@ -90,6 +93,7 @@ class EvalBatch:
     reason: np.ndarray
     min_pressure: np.ndarray
     state: list | None = None
+    dK: dict | None = None
 
 
 class Evaluator:
@@ -150,7 +154,18 @@ class Evaluator:
             vals[name] = p.evaluate(self.amp)
         return vals
 
-    def evaluate(self, sets: list[dict[str, float]], rows: list | None = None, start=None) -> EvalBatch:
+    def sensitivity_targets(self, names) -> dict[str, dict[int, str]]:
+        """The solver's sensitivity request for model parameters ``names``: name -> {element: its parameter}."""
+        return {n: {i: k for i, el in enumerate(self.asm.network.elements) for k, b in el.bindings.items()
+                    if b == n} for n in names}
+
+    @property
+    def has_sensitivities(self) -> bool:
+        """Whether the solver computes ``dK/dtheta`` itself (:attr:`Capability.SENSITIVITIES`)."""
+        return self.solver.supports(Capability.SENSITIVITIES)
+
+    def evaluate(self, sets: list[dict[str, float]], rows: list | None = None, start=None,
+                 sensitivities: dict | None = None, refine: bool = False) -> EvalBatch:
         """Evaluate parameter sets (entry key -> SI value) in ONE batched solver call.
 
         Parameters
@@ -167,6 +182,13 @@ class Evaluator:
             instants, without refinement (``warm_refine=False``); points
             without a state, and those whose warm Newton iteration fails, are
             solved cold with full refinement.
+        sensitivities : dict, optional
+            The solver's sensitivity request (:meth:`sensitivity_targets`);
+            the batch then carries ``dK`` (solvers with
+            :attr:`~bushframe.solvers.Capability.SENSITIVITIES`).
+        refine : bool
+            With ``start``: continue the refinement ladder from the given
+            states (the solver's own settings) instead of stopping there.
         """
         P, n = len(sets), self.n
         K = np.zeros((P, n), dtype=complex)
@@ -206,13 +228,19 @@ class Evaluator:
             freq = np.concatenate([self.freq[idx[i]] for i in good])
             self._batch_state = None
             rows_start = None if start is None else start.take(np.concatenate([idx[i] for i in good]))
-            res = self._solve(prep, amp, freq, start=rows_start)
+            res = self._solve(prep, amp, freq, start=rows_start, sensitivities=sensitivities, refine=refine)
             Kf, okf, rf = res.K, res.converged, res.message
             pf = res.diagnostics.get("min_pressure_pa", np.full(len(res), np.nan))
             bstate, self._batch_state = self._batch_state, None
+            sens = res.sensitivities or {}
+            if sensitivities:
+                dK = {k: np.zeros((P, n), dtype=complex) for k in sensitivities}
             off = 0
             for i in good:
                 m = idx[i].size
+                for k in sensitivities or ():
+                    v = np.asarray(sens.get(k, np.full(len(res), np.nan)))[off:off + m]
+                    dK[k][i, idx[i]] = np.where(okf[off:off + m] & np.isfinite(v), v, 0.0)
                 K[i, idx[i]] = Kf[off:off + m]
                 ok[i, idx[i]] = okf[off:off + m]
                 reason[i, idx[i]] = rf[off:off + m]
@@ -227,13 +255,16 @@ class Evaluator:
                 state = [type(hb_start)(hb_start.Z, hb_start.Y) for hb_start in state]
         self.n_sets += P
         K[~ok] = 0.0
-        return EvalBatch(K, ok, reason, pmin, state)
+        if sensitivities and not good:
+            dK = {k: np.zeros((P, n), dtype=complex) for k in sensitivities}
+        return EvalBatch(K, ok, reason, pmin, state, dK if sensitivities else None)
 
     def _prepare(self, vals: list[dict], idx: list[np.ndarray]):
         stacked = {k: np.concatenate([v[k][i] for v, i in zip(vals, idx)]) for k in vals[0]}
         return self.asm.prepare(stacked, int(sum(i.size for i in idx)))
 
-    def _solve(self, prep, amp: np.ndarray, freq: np.ndarray, start=None) -> SteadyState:
+    def _solve(self, prep, amp: np.ndarray, freq: np.ndarray, start=None, sensitivities=None,
+               refine: bool = False) -> SteadyState:
         """The :class:`SteadyState` of every row of one batch (rows: set x point), through the solver contract.
 
         ``start`` (a warm-start state aligned with the rows) warm-starts the
@@ -244,10 +275,12 @@ class Evaluator:
         B = amp.size
         t0 = time.perf_counter()
         try:
+            sens = sensitivities if sensitivities and self.has_sensitivities else None
             if start is None:
-                res = self.solver.solve(self.asm, prep, freq, amp)
+                res = self.solver.solve(self.asm, prep, freq, amp, sensitivities=sens)
             else:
-                res = self.warm_solver.solve(self.asm, prep, freq, amp, start=start)
+                solver = self.solver if refine else self.warm_solver
+                res = solver.solve(self.asm, prep, freq, amp, start=start, sensitivities=sens)
         except NetworkError as exc:   # e.g. no consistent rest state for some set
             res = SteadyState(self.method, np.full(B, np.nan + 0j), np.zeros(B, dtype=bool),
                               np.full(B, int(Reason.INADMISSIBLE)), [_first_line(exc)] * B)

@@ -184,24 +184,85 @@ def _table_weights(model: Model, key: str, amps: np.ndarray) -> np.ndarray:
 
 
 class _Problem:
-    """Residuals and batched Jacobians in scaled units for one fit."""
+    """Residuals and Jacobians in scaled units ``u`` for one fit.
+
+    The residual is ``[Re d, Im d, static, priors]`` with ``d = (K_model -
+    K_meas) / K0`` at every point, the static term ``sqrt(w) (K(0) - K0_meas)
+    / K0`` (:class:`~bushframe.fit.static.StaticTerm`, optional) and one
+    term ``(u_j - u_prior) / sd`` per prior (:class:`~bushframe.fit.priors.Prior`).
+
+    Parameters
+    ----------
+    ev : Evaluator
+    scl : _Scaling
+    K_meas : complex ndarray (n,)
+    K0 : float
+        Normalising static stiffness [N/m].
+    diff_step : float
+        Finite-difference step in ``u`` (``jacobian="fd"``).
+    progress : callable, optional
+    warm_start : bool, optional
+        ``jacobian="fd"`` with hb: warm-start the perturbed sets from the base state.
+    jacobian : {"fd", "solver"}
+        ``dK/dtheta`` from the solver's sensitivities, computed with every
+        residual evaluation (one solver call per LM step), or batched finite
+        differences (the fallback for solvers without them).
+    discretisation : {"resolve", "fixed"}
+        ``resolve``: every residual evaluation solved from scratch with the
+        solver's full refinement; ``fixed`` (hb): each evaluation starts from
+        the previous one's states and stays at their harmonics and instants
+        (a smooth objective; :meth:`reset_discretisation` re-resolves at the next one).
+    static : StaticTerm, optional
+    priors : list of Prior, optional
+    """
 
     def __init__(self, ev: Evaluator, scl: _Scaling, K_meas: np.ndarray, K0: float, diff_step: float,
-                 progress=None, warm_start: bool | None = None):
+                 progress=None, warm_start: bool | None = None, *, jacobian: str = "fd",
+                 discretisation: str = "resolve", static=None, priors=None):
         self.ev, self.scl, self.Km, self.K0 = ev, scl, K_meas, K0
         self.h = diff_step
         self.progress = progress
         #: per free parameter: indices of the points it affects (None: all)
         self.affected: list = [None] * len(scl.keys)
+        #: per free parameter: weight of its value at each point (table entries), None: 1
+        self.weights: list = [None] * len(scl.keys)
         self.cache: tuple | None = None
+        self.cache_jac: np.ndarray | None = None
         #: hb: warm-start the Jacobian's perturbed sets from the base evaluation's state
         warmable = ev.warm_solver is not None
         self.warm = warmable if warm_start is None else bool(warm_start and warmable)
         #: hb: HBStart of the points at ``cache[0]`` (None otherwise)
         self.cache_state = None
+        if jacobian not in ("fd", "solver"):
+            raise ValueError(f"jacobian must be 'fd' or 'solver', got {jacobian!r}")
+        if discretisation not in ("resolve", "fixed"):
+            raise ValueError(f"discretisation must be 'resolve' or 'fixed', got {discretisation!r}")
+        self.jacobian = jacobian if ev.has_sensitivities else "fd"
+        self.fixed = discretisation == "fixed" and warmable
+        #: sensitivities only where LM asks for a Jacobian (warm solvers: a Newton re-solve from the point's
+        #: own state costs far less than sensitivities at every trial point LM rejects)
+        self.lazy = self.jacobian == "solver" and self.fixed
+        #: fixed discretisation: the latest state of every point (None before the first evaluation)
+        self.state = None
+        self.static = static
+        self.priors = list(priors or [])
+        self.names = list(dict.fromkeys(k.partition("@")[0] for k in scl.keys))
+        self.targets = ev.sensitivity_targets(self.names)
+        #: entry keys held by the fit: their sensitivities are not computed (zero columns)
+        self.held: set = set()
         self.nfev = 0
         self.njev = 0
         self.lo, self.hi = scl.bounds_u()
+
+    # ------------------------------------------------------------------ layout of the residual
+    @property
+    def n_extra(self) -> int:
+        """Residual rows after the 2 n data rows (static term, priors)."""
+        return (1 if self.static is not None else 0) + len(self.priors)
+
+    def row_mask(self, ok) -> np.ndarray:
+        """Rows of the residual that carry information: data rows of converged points, static, priors."""
+        return np.concatenate([ok, ok, np.ones(self.n_extra, dtype=bool)])
 
     def sets(self, U) -> list[dict[str, float]]:
         return [dict(zip(self.scl.keys, self.scl.to_x(u))) for u in U]
@@ -210,35 +271,118 @@ class _Problem:
         d = np.where(ok, (K - self.Km) / self.K0, PENALTY * (1 + 1j))
         return np.concatenate([d.real, d.imag])
 
+    def reset_discretisation(self) -> None:
+        """Fixed discretisation: solve the next evaluation from scratch (new harmonics and instants)."""
+        self.state = None
+        self.cache = None
+
+    # ------------------------------------------------------------------ residual
     def fun(self, u):
         u = np.asarray(u, dtype=float)
         if self.cache is not None and np.array_equal(self.cache[0], u):
             return self.cache[1]
-        b = self.ev.evaluate(self.sets([u]))
-        r = self.residual_of(b.K[0], b.ok[0])
-        self.cache = (u.copy(), r, b.K[0], b.ok[0], b.reason[0], b.min_pressure[0])
+        sens = self._live_targets() if self.jacobian == "solver" and not self.lazy else None
+        start = self.state if self.fixed else None
+        b = self.ev.evaluate(self.sets([u]), start=start, sensitivities=sens)
+        K, ok = b.K[0], b.ok[0]
+        parts = [self.residual_of(K, ok)]
+        jac = [self._data_jacobian(u, {k: v[0] for k, v in b.dK.items()}, ok)] if sens else None
         self.cache_state = b.state[0] if b.state is not None else None
+        if self.fixed and self.cache_state is not None:
+            self._remember(self.cache_state)
+        self._extra_terms(u, parts, jac)
+        r = np.concatenate(parts)
+        self.cache = (u.copy(), r, K, ok, b.reason[0], b.min_pressure[0])
+        self.cache_jac = np.concatenate(jac) if jac is not None else None
         self.nfev += 1
         if self.progress is not None:
             self.progress({"event": "residual", "nfev": self.nfev, "cost": 0.5 * float(r @ r),
                            "values": dict(zip(self.scl.keys, self.scl.to_x(u).tolist()))})
         return r
 
-    def jac(self, u, central: bool = False, h: float | None = None):
-        """Finite-difference Jacobian ``d r / d u``; all perturbed sets in one batched evaluation.
+    def _live_targets(self) -> dict:
+        """The sensitivity request without the parameters whose every entry is held."""
+        live = {k.partition("@")[0] for k in self.scl.keys if k not in self.held}
+        return {n: t for n, t in self.targets.items() if n in live}
 
-        A perturbation of parameter ``j`` is evaluated only at the points it
-        affects (a table entry ``A_x@0.1mm``: the points whose amplitude
-        interpolates it); elsewhere its column is zero. Steps stay inside the
-        bounds (one-sided at a bound). A forward-difference column with
-        failed points is retried with the opposite step in one more batch.
-        hb (``self.warm``): the perturbed sets start from the base point's
-        harmonic-balance state at its ``(H, M)``, without refinement.
+    def _remember(self, st) -> None:
+        """Keep the newest state of every point (a point that failed keeps its older one)."""
+        if self.state is None:
+            self.state = st
+            return
+        Z = [z if z is not None else z0 for z, z0 in zip(st.Z, self.state.Z)]
+        Y = [y if y is not None else y0 for y, y0 in zip(st.Y, self.state.Y)]
+        self.state = type(st)(Z, Y)
+
+    def _extra_terms(self, u, parts: list, jac: list | None) -> None:
+        """Append the static term and the priors (and their Jacobian rows when ``jac`` is a list)."""
+        if self.static is not None:
+            r_s, J_s = self.static.residual(self, u, with_jacobian=jac is not None)
+            parts.append(r_s)
+            if jac is not None:
+                jac.append(J_s)
+        for pr in self.priors:
+            parts.append(np.array([pr.residual(u)]))
+            if jac is not None:
+                jac.append(pr.jacobian_row(u.size))
+
+    def _data_jacobian(self, u, dK: dict, ok) -> np.ndarray:
+        """``d [Re d, Im d] / du`` (2n, n_free) from the solver's ``dK/dtheta`` per parameter name."""
+        dxdu = self.scl.dx_du(u)
+        cols = np.zeros((self.Km.size, u.size), dtype=complex)
+        for j, key in enumerate(self.scl.keys):
+            name = key.partition("@")[0]
+            if name not in dK:
+                continue
+            c = dK[name] * dxdu[j]
+            if self.weights[j] is not None:
+                c = c * self.weights[j]
+            cols[:, j] = np.where(ok, c, 0.0)
+        return np.concatenate([cols.real, cols.imag]) / self.K0
+
+    # ------------------------------------------------------------------ Jacobian
+    def jac(self, u, central: bool = False, h: float | None = None):
+        """Jacobian ``d r / d u``: the solver's sensitivities, or batched finite differences.
+
+        Finite differences (``jacobian="fd"``, or ``central``): all perturbed
+        sets in one batched evaluation. A perturbation of parameter ``j`` is
+        evaluated only at the points it affects (a table entry
+        ``A_x@0.1mm``: the points whose amplitude interpolates it); elsewhere
+        its column is zero. Steps stay inside the bounds (one-sided at a
+        bound). A forward-difference column with failed points is retried
+        with the opposite step in one more batch. hb (``self.warm``): the
+        perturbed sets start from the base point's harmonic-balance state at
+        its ``(H, M)``, without refinement.
         """
         u = np.asarray(u, dtype=float)
-        n, m = u.size, self.Km.size
-        h = self.h if h is None else h
         self.fun(u)
+        if self.jacobian == "solver" and not central and self.cache_jac is None and self.lazy:
+            self._sensitivities_at(u)
+        if self.jacobian == "solver" and not central and self.cache_jac is not None:
+            self.njev += 1
+            if self.progress is not None:
+                self.progress({"event": "jacobian", "njev": self.njev})
+            return self.cache_jac
+        J = self._fd_data_jacobian(u, central, self.h if h is None else h)
+        jac: list = [J]
+        self._extra_terms(u, [], jac)
+        self.njev += 1
+        if self.progress is not None:
+            self.progress({"event": "jacobian", "njev": self.njev})
+        return np.concatenate(jac)
+
+    def _sensitivities_at(self, u) -> None:
+        """The Jacobian at the cached point ``u`` from one solve warm-started at its own states (lazy mode)."""
+        ok = self.cache[3]
+        b = self.ev.evaluate(self.sets([u]), start=self.cache_state, sensitivities=self._live_targets())
+        both = ok & b.ok[0]
+        jac = [self._data_jacobian(u, {k: v[0] for k, v in b.dK.items()}, both)]
+        self._extra_terms(u, [], jac)
+        self.cache_jac = np.concatenate(jac)
+
+    def _fd_data_jacobian(self, u, central: bool, h: float) -> np.ndarray:
+        """Finite-difference ``d [Re d, Im d] / du`` (see :meth:`jac`)."""
+        n, m = u.size, self.Km.size
         Kb, okb = self.cache[2], self.cache[3]
         fwd_ok = u + h <= self.hi
         bwd_ok = u - h >= self.lo
@@ -279,11 +423,7 @@ class _Problem:
                 have[one, j] = True
         dK[~have] = 0.0
         dK[~okb] = 0.0   # points carrying the penalty at the base: no information
-        J = np.concatenate([dK.real, dK.imag]) / self.K0
-        self.njev += 1
-        if self.progress is not None:
-            self.progress({"event": "jacobian", "njev": self.njev})
-        return J
+        return np.concatenate([dK.real, dK.imag]) / self.K0
 
     def _perturbed(self, u, pert):
         U, rows = [], []

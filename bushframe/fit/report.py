@@ -215,16 +215,18 @@ def fit_figure_png(results: list, title: str | None = None, labels=None, styles=
 
 
 def write_fit(result: FitResult | PerAmplitudeFit, out_dir, *, plot: bool = True,
-              extra: dict | None = None) -> dict[str, Path]:
+              extra: dict | None = None, cross_validation=None) -> dict[str, Path]:
     """Write ``fit.json``, the fitted model file(s) and ``fit.png`` into ``out_dir``, atomically.
 
     A joint fit writes ``fitted.yaml``; a per-amplitude fit writes one file
-    per amplitude, ``fitted-0.1mm.yaml`` etc.
+    per amplitude, ``fitted-0.1mm.yaml`` etc. With ``cross_validation`` (a
+    :class:`~bushframe.fit.crossval.CrossValidation`) fit.json gets its
+    record under ``cross_validation`` and ``cv.png`` shows the predictions.
 
     Returns
     -------
     dict of str to Path
-        ``json``, ``png`` and ``yaml`` (joint) or ``yaml@<amplitude>`` paths.
+        ``json``, ``png`` (and ``cv_png``) and ``yaml`` (joint) or ``yaml@<amplitude>`` paths.
     """
     import sys  # noqa: PLC0415
 
@@ -236,6 +238,8 @@ def write_fit(result: FitResult | PerAmplitudeFit, out_dir, *, plot: bool = True
     rec = result.record()
     rec = {"bushframe_version": __version__, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
            "command": sys.argv, **rec, **(jsonable(extra) if extra else {})}
+    if cross_validation is not None:
+        rec["cross_validation"] = cross_validation.record()
     if isinstance(result, PerAmplitudeFit):
         parts = list(result.results.items())
         for a, r in parts:
@@ -264,6 +268,11 @@ def write_fit(result: FitResult | PerAmplitudeFit, out_dir, *, plot: bool = True
                                                       labels=[f"model {name} (fit per amplitude)"]))
         else:
             atomic_write(paths["png"], fit_figure_png(curves, title=title, labels=[f"model {name} (fit)"]))
+        if cross_validation is not None:
+            from .crossval import cv_figure_png  # noqa: PLC0415
+
+            paths["cv_png"] = out / "cv.png"
+            atomic_write(paths["cv_png"], cv_figure_png(cross_validation, None if per else result))
     return paths
 
 

@@ -56,15 +56,22 @@ def _distinct(a: np.ndarray) -> list[float]:
 
 
 def static_stiffness(model: Model, data=None, K0: float | None = None) -> float:
-    """``K0`` for error norms [N/m]: given, else the data set's, else the model's ``k_r``."""
+    """``K0`` for error norms [N/m]: given, else the data set's, else the model's static stiffness ``K(0)``.
+
+    ``K(0)`` is :func:`~bushframe.fit.static.static_stiffness_of` (the transfer function's limit at
+    0 Hz, tables at their smallest amplitude); where that system is singular, ``|K|`` at 1 mHz.
+    """
+    from .static import static_stiffness_of  # noqa: PLC0415
+
     if K0 is not None:
         return float(K0)
     if data is not None and getattr(data, "K0", None):
         return float(data.K0)
-    if "k_r" in model.parameters and not model.parameters["k_r"].is_table:
-        return float(model.parameters["k_r"].value)
     asm = model.assembly()
-    prep = asm.prepare(model.parameters.evaluate(np.array([1e-3])), 1)
+    prep = asm.prepare(model.parameters.evaluate(np.zeros(1)), 1)
+    K = float(static_stiffness_of(asm, prep)[0])
+    if np.isfinite(K) and K > 0:
+        return K
     return float(abs(asm.stiffness(prep, np.array([2j * np.pi * 1e-3]))[0]))
 
 
@@ -90,6 +97,9 @@ class FitParameter:
         ``min`` or ``max`` when the fit ended on that bound.
     identifiable : bool
         False when the parameter takes part in a non-identifiable combination.
+    held : bool
+        Held at its value after the fit because the data cannot determine a
+        combination it leads (:attr:`FitResult.held` says which and why).
     """
 
     key: str
@@ -102,6 +112,7 @@ class FitParameter:
     transform: str
     at_bound: str | None = None
     identifiable: bool = True
+    held: bool = False
 
     @property
     def relative_stderr(self) -> float | None:
@@ -164,6 +175,18 @@ class FitResult:
         Lowest node pressure over the period of each fitted point [Pa] (rk4gl,
         hb; NaN if unknown). With absolute pressures, values below the vapour
         pressure mean the fitted model cavitates there (not modelled).
+    K0_source : str
+        Where ``K0`` comes from (``data set``, ``given (--k0)``, ``start model's K(0)``).
+    static : dict, optional
+        The static datum: measured and fitted ``K(0)``, its weight and source (None when not used).
+    held : dict of str to str
+        Entries held because the data cannot determine a combination they lead -> why.
+    warnings : list of str
+        What the user should act on (a parameter stopped on a bound, with the fix).
+    priors : list of dict
+        The priors of the fit.
+    stages : list of dict
+        The stages of the fit (start, multi-start, polish, refits) with their costs and times.
     """
 
     model: Model
@@ -195,6 +218,12 @@ class FitResult:
     settings: dict = field(default_factory=dict)
     data_source: str = ""
     min_pressure_pa: np.ndarray | None = None
+    K0_source: str = ""
+    static: dict | None = None
+    held: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+    priors: list = field(default_factory=list)
+    stages: list = field(default_factory=list)
 
     def min_pressure_by_amplitude(self) -> dict:
         """Amplitude [m] -> lowest node pressure over its converged points [Pa] (None if unknown)."""
@@ -248,6 +277,8 @@ class FitResult:
             "method": self.method,
             "settings": self.settings,
             "K0_n_per_m": self.K0,
+            "K0_source": self.K0_source,
+            "static_stiffness": self.static,
             "amplitudes_pp_mm": [a * 1e3 for a in self.rms],
             "success": self.success,
             "message": self.message,
@@ -265,8 +296,12 @@ class FitResult:
             "parameters": {k: {"value": p.value, "start": p.start, "stderr": p.stderr,
                                "relative_stderr": p.relative_stderr, "unit_of_file": p.unit,
                                "min": p.min, "max": p.max, "scaling": p.transform,
-                               "at_bound": p.at_bound, "identifiable": p.identifiable}
+                               "at_bound": p.at_bound, "identifiable": p.identifiable, "held": p.held}
                            for k, p in self.parameters.items()},
+            "held": self.held,
+            "warnings": self.warnings,
+            "priors": self.priors,
+            "stages": self.stages,
             "correlation": {"keys": keys, "matrix": [[_finite_or_none(v) for v in row]
                                                      for row in self.correlation]},
             "singular_values_relative": self.singular_values,
@@ -320,13 +355,15 @@ def _finite_or_none(v):
     return float(v) if v is not None and np.isfinite(v) else None
 
 
-def _uncertainty(J, r, u, scl: _Scaling, at_bound, rcond, ok):
+def _uncertainty(J, r, u, scl: _Scaling, at_bound, rcond, rows):
     """Standard errors [SI], correlation, relative singular values, weak combinations, identifiable flags.
 
     The analysis runs in relative units ``d ln|x|`` for every parameter
     (whatever its fit scaling), so that singular values and combinations do
     not depend on the units; a parameter at 0 uses its scaled unit instead.
-    Parameters held on a bound are left out.
+    Parameters held on a bound (``at_bound`` not None, or ``"held"``) are left
+    out. ``rows`` (bool, one per residual) selects the residuals that carry
+    information (converged points, the static term, priors).
     """
     n = u.size
     stderr: list[float | None] = [None] * n
@@ -334,7 +371,7 @@ def _uncertainty(J, r, u, scl: _Scaling, at_bound, rcond, ok):
     ident = np.ones(n, dtype=bool)
     act = [j for j in range(n) if at_bound[j] is None]
     combos: list[dict] = []
-    rows = np.concatenate([ok] * 2)
+    rows = np.asarray(rows, dtype=bool)
     if not act:
         return stderr, corr, np.zeros(0), combos, ident
     x = scl.to_x(u)[act]

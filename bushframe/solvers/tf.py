@@ -13,9 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import DiagnosticSpec, MemoryEstimate, Reason, Solver, SolverSettings, SteadyState
+from .base import Capability, DiagnosticSpec, MemoryEstimate, Reason, Solver, SolverSettings, SteadyState
+from .perturbation import check_targets, sensitivity_steps, stacked_perturbation
 
-__all__ = ["TransferFunctionSettings", "TransferFunctionSolver"]
+__all__ = ["TransferFunctionSettings", "TransferFunctionSolver", "tf_sensitivities"]
 
 #: Condition number (rows and columns equilibrated) from which a solve is refused.
 MAX_CONDITION = 1e15
@@ -32,7 +33,7 @@ class TransferFunctionSolver(Solver):
     name = "tf"
     summary = "linearised transfer function (exact for linear models, the small-amplitude limit otherwise)"
     Settings = TransferFunctionSettings
-    capabilities = frozenset()
+    capabilities = frozenset({Capability.SENSITIVITIES})
     diagnostics = (DiagnosticSpec("condition_number", "-", "condition number of the equilibrated MNA matrix"),)
     parallel = False
     default_chunk_rows = 100_000
@@ -54,14 +55,84 @@ class TransferFunctionSolver(Solver):
         ok = finite & ~ill
         if progress is not None:
             progress(B, B)
+        sens = None
+        if sensitivities:
+            with np.errstate(all="ignore"):
+                sens = {k: np.where(ok, v, np.nan + 0j)
+                        for k, v in tf_sensitivities(asm, prep, 2j * np.pi * freq, sensitivities).items()}
         return SteadyState(self.name, np.where(ok, K, np.nan + 0j), ok, reason, message,
                            diagnostics={"condition_number": cond if cond is not None else np.full(B, np.nan)},
-                           settings=self.settings)
+                           sensitivities=sens, settings=self.settings)
 
     def memory_per_row(self, asm) -> MemoryEstimate:
         lay = asm.layout
         n = len(lay.mech_free) + len(lay.hyd_free) + len(lay.branches) + 1
         return MemoryEstimate(16.0 * (3 * n * n + 4 * n), 0.0, "the transfer function")
+
+
+def tf_sensitivities(asm, prep, s: np.ndarray, targets, rel_step: float = 1e-5) -> dict[str, np.ndarray]:
+    """``dK/dtheta`` [N/m per SI unit] of the linearised ``K(s)`` for every requested parameter.
+
+    ``K = out . w + out_x`` with ``M w = rhs`` (the MNA system of
+    :func:`~bushframe.assembler.transfer.transfer_matrix`), so
+    ``dK = dout . w + out . M^-1 (drhs - dM w) + dout_x``: exact linear algebra
+    with one factorisation per row for all parameters. The derivatives of the
+    stamped element impedances in theta (``dM``, ``drhs``, ``dout``) are
+    central differences of the assembled matrices at relative step
+    ``rel_step`` (impedances are smooth closed forms: error about 1e-10).
+
+    Parameters
+    ----------
+    asm : Assembly
+    prep : Prepared
+        ``B`` rows.
+    s : complex ndarray (B,)
+        Laplace variable [1/s].
+    targets : mapping
+        Parameter name -> ``{element index: element parameter name}``.
+
+    Returns
+    -------
+    dict of str to complex ndarray (B,)
+    """
+    targets = check_targets(asm, targets)
+    B, P = prep.B, len(targets)
+    if not P:
+        return {}
+    s = np.broadcast_to(np.asarray(s, dtype=complex), (B,))
+    steps = sensitivity_steps(prep, targets, rel_step)
+    # the batch, then every parameter moved up, then down: one assembly of all matrices
+    both = stacked_perturbation(asm, prep, targets, steps, signs=(1.0, -1.0), include_base=True)
+    M_all, rhs_all, out_all, outx_all = asm.transfer_matrix(both, np.tile(s, 2 * P + 1))
+    M, rhs, out, out_x = M_all[:B], rhs_all[:B], out_all[:B], outx_all[:B]
+    up, dn = slice(B, B + P * B), slice(B + P * B, None)
+    den = 2.0 * steps.reshape(P * B)
+    dM, drhs, dout, doutx = [((a[up] - a[dn]).T / den).T for a in (M_all, rhs_all, out_all, outx_all)]
+    n = M.shape[1]
+    if n == 0:
+        dK = doutx
+    else:
+        w = _solve_rows(M, rhs[..., None])[..., 0]                                     # (B, n)
+        wt = np.tile(w, (P, 1))
+        g = drhs - np.einsum("rij,rj->ri", dM, wt)                                    # (P B, n)
+        dw = _solve_rows(M, g.reshape(P, B, n).transpose(1, 2, 0))                    # (B, n, P)
+        dw = dw.transpose(2, 0, 1).reshape(P * B, n)
+        dK = np.einsum("ri,ri->r", dout, wt) + np.einsum("ri,ri->r", np.tile(out, (P, 1)), dw) + doutx
+    return {name: dK[p * B:(p + 1) * B] for p, name in enumerate(targets)}
+
+
+def _solve_rows(M: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Batched ``M^-1 b``; rows with a singular M give NaN."""
+    try:
+        return np.linalg.solve(M, b)
+    except np.linalg.LinAlgError:
+        x = np.full(np.broadcast_shapes(M.shape[:-2], b.shape[:-2]) + b.shape[-2:], np.nan + 0j)
+        for r in range(M.shape[0]):
+            try:
+                x[r] = np.linalg.solve(M[r], b[r])
+            except np.linalg.LinAlgError:
+                pass
+        return x
 
 
 def _stiffness_by_rows(asm, prep, freq: np.ndarray) -> np.ndarray:

@@ -10,7 +10,7 @@ from ..model import load_model
 from ..output import atomic_write
 from ..solvers.rk4gl import RK4GLSettings
 from . import figures
-from .fits import check_iv0, fit_jointly, fit_linear_models, iv1_start, iv2_start, thin
+from .fits import check_iv0, fit_jointly, fit_linear_models, iv1_starts, iv2_start, thin
 from .options import MODEL_NAMES, StudyOptions, StudyResult, StudyRun, find_models_dir
 from .report import report_text, rms_checks
 
@@ -47,7 +47,7 @@ def run_study(data, out_dir, *, quick: bool = False, method: str | None = None, 
     checks = rms_checks(run.rms)
     report = run.out / "report.md"
     atomic_write(report, report_text(run, checks, elapsed))
-    return StudyResult(report, elapsed, run.rms, checks, run.fits, run.timings, run.figures, run.method)
+    return StudyResult(report, elapsed, run.rms, checks, run.fits, run.timings, run.figures, run.method, run.cv)
 
 
 def _prepare(data, out_dir, quick, method, models_dir, options, log) -> StudyRun:
@@ -105,7 +105,7 @@ def _nonlinear_models(run: StudyRun) -> None:
                                                ("model IV-0", "--", "tab:orange",
                                                 figures.curve_from_points(run.data, K_iv0))],
                          "models III and IV-0 (III's fitted parameters)")
-    fit_jointly(run, "IV-1", iv1_start(run))
+    fit_jointly(run, "IV-1", run.models["IV-1"], iv1_starts(run))
     figures.save_spectra(run, 13, "III_IV-1", [("model III [1]", "-", "tab:blue", curves_iii),
                                                ("model IV-1", "--", "tab:green",
                                                 figures.curve_from_fit(run.fits["IV-1"]))],

@@ -10,12 +10,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..fit import Evaluator, FitResult, PerAmplitudeFit, fit, rms_by_amplitude, write_fit
+from ..fit import Evaluator, FitResult, cross_validate, fit, rms_by_amplitude, write_fit
 from ..model import Model
 from ..parameters import amplitude_key
 from .options import StudyRun
 
-__all__ = ["thin", "fit_linear_models", "fit_jointly", "check_iv0", "iv1_start", "iv2_start"]
+__all__ = ["thin", "fit_linear_models", "fit_jointly", "check_iv0", "iv1_starts", "iv2_start"]
 
 
 def thin(data, stride: int):
@@ -59,61 +59,50 @@ def _in_bounds(src: Model, dst: Model) -> bool:
 
 
 # ----------------------------------------------------------------------------- 1. quasi-linear I, II
-def _best_per_amplitude(model: Model, data, vary, max_nfev, log) -> PerAmplitudeFit:
-    """Per-amplitude fits, each started from the model file and from the previous amplitude's solution."""
-    t0 = time.perf_counter()
-    results = {}
-    prev: FitResult | None = None
-    for a in data.amplitudes():
-        da = data.at_amplitude(a)
-        cands = [fit(model, da, vary=vary, method="tf", max_nfev=max_nfev)]
-        if prev is not None:
-            start = model.with_values(prev.values, origin="previous amplitude")
-            cands.append(fit(start, da, vary=vary, method="tf", max_nfev=max_nfev))
-        best = min(cands, key=lambda r: r.cost)
-        best.start_model = model
-        results[float(a)] = best
-        prev = best
-        log(f"  {model.name} at {a * 1e3:g} mm: RMS {100 * best.rms[float(a)]:.2f} % "
-            f"({best.iterations} iterations)")
-    return PerAmplitudeFit(results, time.perf_counter() - t0)
-
-
 def fit_linear_models(run: StudyRun) -> None:
-    """Models I and II fitted per amplitude by their transfer function, ``opts.hold_linear`` held."""
+    """Models I and II fitted per amplitude by their transfer function, ``opts.hold_linear`` held.
+
+    The same fit as ``bushframe fit --per-amplitude``: a multi-start per amplitude (the file values,
+    the previous amplitude's solution, quasi-random starts) with the static stiffness as a datum.
+    """
     t0 = time.perf_counter()
     for name in ("I", "II"):
         vary = _free_without(run.models[name], run.opts.hold_linear)
-        run.fits[name] = _best_per_amplitude(run.models[name], run.data, vary, run.opts.linear_max_nfev, run.log)
-        write_fit(run.fits[name], run.out / "fits" / name)
-        run.rms[name] = run.fits[name].rms
+        res = fit(run.models[name], run.data, vary=vary, method="tf", per_amplitude=True,
+                  max_nfev=run.opts.linear_max_nfev)
+        for a, r in res.results.items():
+            run.log(f"  {name} at {a * 1e3:g} mm: RMS {100 * r.rms[a]:.2f} % ({r.iterations} iterations)")
+        run.fits[name] = res
+        write_fit(res, run.out / "fits" / name)
+        run.rms[name] = res.rms
     run.timings["I, II (per amplitude, tf)"] = time.perf_counter() - t0
 
 
 # ----------------------------------------------------------------------------- 2. nonlinear III, IV-0, IV-1, IV-2
-def fit_jointly(run: StudyRun, name: str, start: Model) -> FitResult:
-    """Fit nonlinear model ``name`` from ``start`` to all amplitudes at once; logs the best cost per iteration."""
+def fit_jointly(run: StudyRun, name: str, start: Model, extra_starts=()) -> FitResult:
+    """Fit nonlinear model ``name`` from ``start`` to all amplitudes at once (the fitter's own starts, with
+    ``extra_starts`` as more candidates); logs the stages, then cross-validates when asked."""
     t0 = time.perf_counter()
     run.log(f"fitting {name} jointly ({run.method}) ...")
-    best_cost = [None]
-
-    def progress(e):
-        """The best cost so far, once per LM iteration (at each Jacobian)."""
-        if e.get("event") == "residual":
-            best_cost[0] = e["cost"] if best_cost[0] is None else min(best_cost[0], e["cost"])
-        elif e.get("event") == "jacobian" and best_cost[0] is not None:
-            run.log(f"  {name}: iteration {e['njev']}, best cost {best_cost[0]:.5g}")
-
     nonlinear_vary = run.opts.nonlinear_vary or {}
     r = fit(start, run.data, vary=nonlinear_vary.get(name), method=run.method, settings=run.settings,
-            max_nfev=run.opts.nonlinear_max_nfev, final_jacobian=run.opts.final_jacobian, progress=progress)
+            max_nfev=run.opts.nonlinear_max_nfev, final_jacobian=run.opts.final_jacobian,
+            log=run.log, options=run.opts.fit_options.replace(extra_starts=list(extra_starts)))
     r.start_model = run.models[name]
-    write_fit(r, run.out / "fits" / name)
     run.timings[f"{name} (joint fit, {run.method})"] = time.perf_counter() - t0
     run.log(f"  {name}: RMS " + ", ".join(f"{amplitude_key(a)} {pct(v)}" for a, v in r.rms.items())
             + f" ({r.iterations} iterations, {r.elapsed_s:.1f} s)")
     run.fits[name] = r
     run.rms[name] = r.rms
+    cv = None
+    if run.opts.cross_validate:
+        t1 = time.perf_counter()
+        cv = cross_validate(start, run.data, full_fit=r, method=run.method, settings=run.settings,
+                            max_nfev=run.opts.cv_max_nfev, final_jacobian=run.opts.final_jacobian,
+                            options=run.opts.fit_options, workers=run.opts.cv_workers, log=run.log)
+        run.cv[name] = cv
+        run.timings[f"{name} cross-validation (4 folds)"] = time.perf_counter() - t1
+    write_fit(r, run.out / "fits" / name, cross_validation=cv)
     return r
 
 
@@ -137,12 +126,10 @@ def check_iv0(run: StudyRun) -> np.ndarray:
     return np.where(ok_iv0, K_iv0, np.nan)
 
 
-def iv1_start(run: StudyRun) -> Model:
-    """IV-1 started from III's fitted values (when they lie within IV-1's bounds)."""
+def iv1_starts(run: StudyRun) -> list[dict]:
+    """More candidate starts of IV-1: III's fitted values (when they lie within IV-1's bounds)."""
     fitted_iii = run.fits["III"].model
-    values = (_shared_values(fitted_iii, run.models["IV-1"]) if _in_bounds(fitted_iii, run.models["IV-1"])
-              else {})
-    return run.models["IV-1"].with_values(values, origin="model III fit")
+    return [_shared_values(fitted_iii, run.models["IV-1"])] if _in_bounds(fitted_iii, run.models["IV-1"]) else []
 
 
 def iv2_start(run: StudyRun) -> Model:

@@ -9,6 +9,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import InputError
+from ..fit.options import FitOptions
 from ..output import atomic_write
 
 __all__ = ["MODEL_NAMES", "TABLE2_ORDER", "TABLE2_UNITS", "StudyOptions", "StudyResult", "StudyRun",
@@ -48,6 +49,14 @@ class StudyOptions:
         Free parameters per nonlinear model (default: the model files' ``vary`` flags).
     final_jacobian : {"central", "last"}
         Jacobian of the uncertainty analysis of the nonlinear fits (see :func:`bushframe.fit.fit`).
+    fit_options : FitOptions
+        Options of every fit (starts, static datum, identifiability; :class:`bushframe.fit.FitOptions`).
+    cross_validate : bool
+        Cross-validate III, IV-1 and IV-2 across amplitudes (beside Table 4).
+    cv_max_nfev : int or None
+        Residual evaluations of each cross-validation fold.
+    cv_workers : int
+        Folds fitted in parallel worker processes.
     """
 
     freq_stride: int = 1
@@ -60,13 +69,18 @@ class StudyOptions:
     hold_linear: tuple = ("I_i",)
     nonlinear_vary: dict | None = None
     final_jacobian: str = "central"
+    fit_options: FitOptions = field(default_factory=FitOptions)
+    cross_validate: bool = True
+    cv_max_nfev: int | None = 30
+    cv_workers: int = 1
 
     @classmethod
     def quick(cls) -> "StudyOptions":
         """Every 5th frequency, 3 nonlinear residual evaluations, coarse time steps."""
         return cls(freq_stride=5, linear_max_nfev=200, nonlinear_max_nfev=3, points_per_period=32,
                    tolerance=1e-4, trace_points_per_period=64,
-                   sensitivity_freqs=np.array([2.0, 8.0, 12.0, 16.0, 25.0, 40.0]), final_jacobian="last")
+                   sensitivity_freqs=np.array([2.0, 8.0, 12.0, 16.0, 25.0, 40.0]), final_jacobian="last",
+                   fit_options=FitOptions(n_starts=2, short_nfev=2), cv_max_nfev=2)
 
 
 @dataclass
@@ -88,6 +102,10 @@ class StudyResult:
     timings : dict of str to float
         Wall time per step [s].
     figures : dict of str to Path
+    method : str
+        Evaluation of the nonlinear models.
+    cv : dict of str to CrossValidation
+        Model name -> its cross-validation across amplitudes (III, IV-1, IV-2; empty when not asked).
     """
 
     report: Path
@@ -98,6 +116,7 @@ class StudyResult:
     timings: dict
     figures: dict
     method: str
+    cv: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -139,6 +158,8 @@ class StudyRun:
         ``|F_k| / |F_1|``, k = 2..5, of ``F_T`` of IV-1 at 8 Hz, 2.0 mm.
     sensitivity_notes : list of str
         Remarks on Figs. 6-9 (clipped values, points left out).
+    cv : dict of str to CrossValidation
+        Model name -> cross-validation across amplitudes.
     """
 
     out: Path
@@ -158,6 +179,7 @@ class StudyRun:
     iv0_deviation: float | None = None
     harmonics: np.ndarray | None = None
     sensitivity_notes: list = field(default_factory=list)
+    cv: dict = field(default_factory=dict)
 
     @property
     def K0(self) -> float:

@@ -143,6 +143,45 @@ def _table4(run: StudyRun, amps) -> list[str]:
     return L
 
 
+def _cross_validation(run: StudyRun, amps) -> list[str]:
+    """Beside Table 4: each amplitude predicted by a fit to the other amplitudes (III, IV-1, IV-2)."""
+    if not run.cv:
+        return []
+    head, sep = _amplitude_columns(amps)
+    L = ["\n### Cross-validation across amplitudes\n",
+         "Prediction RMS error (eq. 13) at each amplitude of a fit to the *other* amplitudes (leave one "
+         "amplitude out; each fold starts from the fit to all amplitudes, a table entry at the left-out "
+         "amplitude is interpolated from the fold's fitted entries). Close to the row above (fitted with that "
+         "amplitude) means the model's amplitude sensitivity is physics; much larger means curve fitting.\n"]
+    L.append(f"| model | {head} | mean |")
+    L.append(f"|{sep}|---|")
+    for name in ("III", "IV-1", "IV-2"):
+        cv = run.cv.get(name)
+        if cv is None:
+            continue
+        L.append(_rms_row(f"{name}, fitted with the amplitude", run.rms[name], amps))
+        L.append(_rms_row(f"{name}, predicted without it", cv.prediction_rms, amps))
+    return L
+
+
+def _static_and_held(run: StudyRun) -> list[str]:
+    """The static stiffness datum and the parameters held per nonlinear fit."""
+    L = ["\n### Static stiffness and held parameters of the joint fits\n",
+         f"The measured static stiffness K0 = {run.K0:.6g} N/m is a datum at 0 Hz of every fit (weight: the points "
+         "of one amplitude); the model's K(0) comes from its transfer function at 0 Hz.\n",
+         "| model | K(0) fitted [N/m] | vs K0 | held (the data cannot determine them) |", "|---|---|---|---|"]
+    for name in ("III", "IV-1", "IV-2"):
+        r = run.fits.get(name)
+        if r is None:
+            continue
+        st = r.static or {}
+        k = st.get("K0_model_n_per_m")
+        rel = st.get("relative_error")
+        L.append(f"| {name} | {_fmt(k)} | {'-' if rel is None else f'{100 * rel:+.2f} %'} | "
+                 f"{', '.join(r.held) or '-'} |")
+    return L
+
+
 def _min_pressure(run: StudyRun, amps) -> list[str]:
     """Lowest absolute chamber pressure of the fitted nonlinear models per amplitude."""
     head, sep = _amplitude_columns(amps)
@@ -180,11 +219,15 @@ def _joint_fit_parameters(run: StudyRun) -> list[str]:
             note = []
             if p.at_bound:
                 note.append(f"on {p.at_bound} bound")
-            if not p.identifiable:
+            if p.held:
+                note.append("held (weak combination)")
+            elif not p.identifiable:
                 note.append("not identifiable")
             L.append(f"| {k} | {p.start:.4g} | {p.value:.5g} | {_fmt(p.stderr)} | {', '.join(note)} |")
         for c in r.non_identifiable:
             L.append(f"- {c['text']}")
+        for w in r.warnings:
+            L.append(f"- **warning**: {w}")
         if r.notes:
             L.append("")
             L.extend(f"- {s}" for s in r.notes)
@@ -239,6 +282,7 @@ def report_text(run: StudyRun, checks: dict, elapsed: float) -> str:
     """The whole ``report.md`` of a finished study (``elapsed``: its wall time so far [s])."""
     amps = list(run.data.amplitudes())
     sections = (_header(run, elapsed), _table2(run, amps), _table3(run, amps), _table4(run, amps),
-                _min_pressure(run, amps), _checks(run, checks), _joint_fit_parameters(run),
+                _cross_validation(run, amps), _static_and_held(run), _min_pressure(run, amps), _checks(run, checks),
+                _joint_fit_parameters(run),
                 _per_amplitude_parameters(run), _iv1_figures(run), _run_time(run, elapsed))
     return "\n".join(line for lines in sections for line in lines) + "\n"

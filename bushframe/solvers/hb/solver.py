@@ -20,7 +20,8 @@ class HarmonicBalanceSolver(Solver):
     summary = "harmonic balance: the periodic steady state directly, adaptive harmonics, warm starts"
     Settings = HBSettings
     capabilities = frozenset({Capability.NONLINEAR, Capability.HARMONICS, Capability.TRACES,
-                              Capability.ELEMENT_DIAGNOSTICS, Capability.WARM_START, Capability.INTERRUPT})
+                              Capability.ELEMENT_DIAGNOSTICS, Capability.WARM_START, Capability.INTERRUPT,
+                              Capability.SENSITIVITIES})
     diagnostics = COMMON_DIAGNOSTICS + (
         DiagnosticSpec("harmonics", "-", "harmonics H of the reported solution", kind="i"),
         DiagnosticSpec("samples", "-", "instants M per period of the reported solution", kind="i"),
@@ -36,7 +37,12 @@ class HarmonicBalanceSolver(Solver):
         import numpy as np  # noqa: PLC0415
 
         with np.errstate(all="ignore"):
-            return solve_hb(asm, prep, freq_hz, amp_pp_m, settings=self.settings, progress=progress, start=start)
+            res = solve_hb(asm, prep, freq_hz, amp_pp_m, settings=self.settings, progress=progress, start=start)
+        if sensitivities:   # dK/dtheta at the converged balance (implicit function theorem)
+            from .sensitivity import hb_sensitivities  # noqa: PLC0415
+
+            res.sensitivities = hb_sensitivities(asm, prep, freq_hz, amp_pp_m, res, sensitivities, self.settings)
+        return res
 
     def memory_per_row(self, asm) -> MemoryEstimate:
         """Dense Jacobians of the largest harmonic count and the instants' work arrays."""

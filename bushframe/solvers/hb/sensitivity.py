@@ -1,0 +1,178 @@
+"""Sensitivities ``dK/dtheta`` of harmonic balance by the implicit function theorem.
+
+At a converged row the HB equations ``R(Z, Y; theta) = 0`` hold at its final
+``(H, M)``; the solution moves with a parameter as ``J dZ/dtheta =
+-dReff/dtheta`` with ``J`` the Newton Jacobian after the elimination of the
+algebraic unknowns and ``Reff`` the state residual after that elimination
+(both from :meth:`_HB.evaluate <bushframe.solvers.hb.residual._Residual.evaluate>`),
+and ``dY/dtheta = -(dG0/dtheta + G_z dz + G_d dd)`` with ``G0 = r_y^-1 r``.
+``dReff/dtheta`` and ``dG0/dtheta`` are central differences of the residual
+in the parameter at fixed ``(Z, Y)`` (the residual is smooth in theta there:
+no solve, no discretisation change), all parameters of all rows in one
+batched evaluation per direction; the linear solves share ``J``. ``dK/dtheta``
+is then the directional derivative of ``K = F_1/X_1`` along
+``(dZ, dY, 1)``, which collects K's direct dependence on theta as well.
+
+The result is the derivative of the ``K`` the solver reports (that
+discretisation); it matches central differences of converged solutions at
+the same ``(H, M)`` to about 1e-7 (``tests/test_fit_sensitivity.py``).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..perturbation import check_targets, sensitivity_steps, stacked_perturbation
+from .fourier import _synth
+from .linalg import _blas_threads, _solve_small
+from .machinery import _HB
+from .settings import HBSettings
+from .structure import _Rows
+
+__all__ = ["hb_sensitivities"]
+
+#: Instants (rows x M x parameters) evaluated together at most (memory of the batched evaluations).
+_MAX_INSTANTS = 400_000
+
+
+def hb_sensitivities(asm, prep, freq_hz, amp_pp_m, result, targets, settings: HBSettings | None = None,
+                     rel_step: float | None = None, central: bool = False) -> dict[str, np.ndarray]:
+    """``dK/dtheta`` [N/m per SI unit] of every converged row of a harmonic-balance result.
+
+    Parameters
+    ----------
+    asm : Assembly
+    prep : Prepared
+        The batch that was solved (``B`` rows).
+    freq_hz, amp_pp_m : array_like (B,)
+        Frequency [Hz] and peak-to-peak amplitude [m] per row.
+    result : SteadyState
+        The solve's result; its ``state`` (an :class:`HBStart`) holds the converged ``Z``, ``Y``.
+    targets : mapping
+        Parameter name -> ``{element index: element parameter name}``.
+    settings : HBSettings, optional
+    rel_step : float, optional
+        Relative step of the parameter differences at fixed ``(Z, Y)`` [-]; default 1e-7
+        (forward) or 1e-5 (central).
+    central : bool
+        Central differences of the residual in theta (twice the evaluations) instead of
+        forward differences from the converged point.
+
+    Returns
+    -------
+    dict of str to complex ndarray (B,)
+        NaN where the row did not converge.
+    """
+    settings = settings or HBSettings()
+    targets = check_targets(asm, targets)
+    B = prep.B
+    out = {name: np.full(B, np.nan + 0j) for name in targets}
+    state = result.state
+    if not targets or state is None:
+        return out
+    freq = np.broadcast_to(np.asarray(freq_hz, dtype=float), (B,))
+    amp = np.broadcast_to(np.asarray(amp_pp_m, dtype=float), (B,))
+    hb = _HB(asm, settings)
+    hb.use_block_plan(prep)
+    lite = _HB(asm, settings.replace(dense_max=0))      # perturbed evaluations: no dense Jacobian
+    lite.tri = hb.tri
+    groups: dict = {}
+    for b in range(B):
+        if result.converged[b] and state.Z[b] is not None:
+            groups.setdefault((int(state.harmonics[b]), int(state.samples[b])), []).append(b)
+    if rel_step is None:
+        rel_step = 1e-5 if central else 1e-7
+    steps = sensitivity_steps(prep, targets, rel_step)
+    P = len(targets)
+    with _blas_threads(settings.blas_threads), np.errstate(all="ignore"):
+        for (H, M), rows_b in groups.items():
+            chunk = max(1, _MAX_INSTANTS // (M * 2 * P))
+            for a in range(0, len(rows_b), chunk):
+                idx = np.array(rows_b[a:a + chunk])
+                Z = np.stack([state.Z[b] for b in idx])
+                Y = np.stack([state.Y[b] for b in idx])
+                dK = _group(hb, lite, prep.take(idx), 2 * np.pi * freq[idx], amp[idx], Z, Y, H, targets,
+                            steps[:, idx], central)
+                for p, name in enumerate(targets):
+                    out[name][idx] = dK[p]
+    return out
+
+
+def _rows(hb: _HB, prep, omega, amp) -> _Rows:
+    """Rows of HB for ``prep`` with unit scales (the scales only weigh merits and steps, unused here)."""
+    structure = hb.structure
+    zrest = hb.asm.rest_state(prep)
+    yrest = np.zeros((prep.B, structure.m))
+    rows = _Rows(structure, prep, omega, amp, zrest, yrest)
+    rows.rscale = np.ones((prep.B, structure.m))
+    return rows
+
+
+def _group(hb: _HB, lite: _HB, prep, omega, amp, Z, Y, H: int, targets: dict, steps, central: bool) -> np.ndarray:
+    """``dK/dtheta`` (P, R) of R rows solved at the same ``(H, M)``."""
+    asm, structure = hb.asm, hb.structure
+    R, M, P = prep.B, Y.shape[1], len(targets)
+    n_s, N1 = structure.n_s, 2 * H + 1
+    rows = _rows(hb, prep, omega, amp)
+    ev = hb.evaluate(rows, Z, Y, H, jac=True)
+    # the residual's derivative in every parameter at fixed (Z, Y): one batched evaluation per side
+    signs = (1.0, -1.0) if central else (1.0,)
+    big = {sg: _rows(hb, stacked_perturbation(asm, prep, targets, steps, sg), np.tile(omega, P), np.tile(amp, P))
+           for sg in signs}
+    Zt, Yt = np.tile(Z, (P, 1, 1)), np.tile(Y, (P, 1, 1))
+    e_p = lite.evaluate(big[1.0], Zt, Yt, H, jac=True)
+    if central:
+        e_m = lite.evaluate(big[-1.0], Zt, Yt, H, jac=True)
+    else:
+        e_m = {"Reff": np.tile(ev["Reff"], (P, 1, 1)), "Gt": np.tile(ev["Gt"], (1, 1, P)) if structure.m else None}
+    den = (2.0 if central else 1.0) * steps.reshape(P * R)                    # (P R,)
+    dReff = (e_p["Reff"] - e_m["Reff"]) / den[:, None, None]                   # (P R, n_s, N1)
+    dZ = _state_sensitivity(hb, rows, ev, dReff.reshape(P, R, n_s * N1), H, M).reshape(P * R, n_s, N1)
+    dY = np.zeros((P * R, M, structure.m))
+    if structure.m:
+        dG0 = (e_p["Gt"][:, 0, :] - e_m["Gt"][:, 0, :]) / np.repeat(den, M)[None, :]   # (m, P R M)
+        dY = _unknown_sensitivity(hb, rows, ev["Gt"], dG0, dZ, H, M, P)
+    # dK along (dZ, dY, theta): differences of F_T at the instants
+    h = steps.reshape(P * R)[:, None, None]
+    f_p = lite.evaluate(big[1.0], Zt + h * dZ, Yt + h * dY, H, jac=False)["FT"]
+    f_m = (lite.evaluate(big[-1.0], Zt - h * dZ, Yt - h * dY, H, jac=False)["FT"] if central
+           else np.tile(ev["FT"], (P, 1)))
+    dFT = (f_p - f_m) / den[:, None]
+    X1 = -0.25j * np.tile(amp, P) * M                    # DFT coefficient of x = (amp/2) sin(w t)
+    dK = np.fft.rfft(dFT, axis=1)[:, 1] / X1
+    good = np.all(np.isfinite(dZ.reshape(P * R, -1)), axis=1)
+    return np.where(good, dK, np.nan).reshape(P, R)
+
+
+def _state_sensitivity(hb: _HB, rows: _Rows, ev: dict, dReff, H: int, M: int) -> np.ndarray:
+    """``dZ/dtheta = -J^-1 dReff/dtheta`` (P, R, N) for all parameters with one factorisation per row."""
+    P, R, N = dReff.shape
+    if N == 0:
+        return np.zeros((P, R, 0))
+    J = ev.get("J")
+    if J is None:   # above dense_max Newton is matrix-free; the sensitivities assemble J once
+        J = hb.jacobian(rows, H, M, ev["hz"], ev["hd"], ev["gp"])
+    rhs = -dReff.transpose(1, 2, 0)                       # (R, N, P)
+    finite = np.all(np.isfinite(J), axis=(1, 2)) & np.all(np.isfinite(rhs), axis=(1, 2))
+    J = np.where(finite[:, None, None], J, np.eye(N))
+    x = _solve_small(J, np.where(finite[:, None, None], rhs, 0.0))
+    x[~finite] = np.nan
+    return x.transpose(2, 0, 1)
+
+
+def _unknown_sensitivity(hb: _HB, rows: _Rows, Gt, dG0, dZ, H: int, M: int, P: int) -> np.ndarray:
+    """``dY/dtheta = -(dG0 + G_z dz + G_d dd)`` (P R, M, m) at the instants."""
+    structure = hb.structure
+    R = rows.R
+    m, n_s = structure.m, structure.n_s
+    corr = dG0.reshape(m, P, R * M).copy()
+    if n_s:
+        dz = _synth(dZ, M).reshape(P, R, n_s, M).transpose(2, 0, 1, 3).reshape(n_s, P, R * M)
+        for l in range(n_s):
+            corr += Gt[:, 1 + l, None, :] * dz[l][None]
+    if len(structure.fe):
+        tiled = rows.take(np.tile(np.arange(R), P))
+        dd = hb.frac_inputs(tiled, dZ, H, M, sel=structure.fe, with_x=False)          # (P R, nfe, M)
+        dd = dd.reshape(P, R, len(structure.fe), M).transpose(2, 0, 1, 3).reshape(len(structure.fe), P, R * M)
+        for j in range(len(structure.fe)):
+            corr += Gt[:, 1 + n_s + j, None, :] * dd[j][None]
+    return -corr.reshape(m, P * R * M).T.reshape(P * R, M, m)
