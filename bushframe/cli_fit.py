@@ -33,12 +33,12 @@ def parse_vary(text: str | None) -> list[str] | None:
     return names
 
 
-def _settings(model, method, points_per_period, tolerance, max_periods):
+def _settings(model, method, points_per_period, tolerance, max_periods, sensitivities: bool = True):
     """The fitter's settings for ``method`` with the RK4/GL flags applied (refused for other solvers)."""
     from .errors import InputError  # noqa: PLC0415
     from .fit import default_settings  # noqa: PLC0415
 
-    st = default_settings(model, method)
+    st = default_settings(model, method, sensitivities)
     flags = {"--points-per-period": points_per_period, "--tolerance": tolerance, "--max-periods": max_periods}
     by_flag = {meta.get("flag"): name for name, _, meta in type(st).specs() if meta.get("flag")}
     given = [f for f, v in flags.items() if v is not None]
@@ -79,7 +79,7 @@ class _FitSetup:
 
 
 def _setup_fit(model_file, data, vary, method, max_nfev, amplitudes, k0, set_, points_per_period, tolerance,
-               max_periods) -> _FitSetup:
+               max_periods, sensitivities: bool = True) -> _FitSetup:
     """Model, data, free parameters, method and solver settings of ``bushframe fit``, all checked."""
     from .data import load_measured  # noqa: PLC0415
     from .errors import InputError  # noqa: PLC0415
@@ -101,7 +101,7 @@ def _setup_fit(model_file, data, vary, method, max_nfev, amplitudes, k0, set_, p
     if meth == "hb" and not hb_available():
         raise InputError("method 'hb' is not available: bushframe.solvers.hb cannot be imported",
                          file="command line", hint="use --method rk4gl")
-    settings = _settings(model, meth, points_per_period, tolerance, max_periods)
+    settings = _settings(model, meth, points_per_period, tolerance, max_periods, sensitivities)
     return _FitSetup(model, names, measured, amps, K0, meth, settings)
 
 
@@ -246,7 +246,7 @@ def fit_command(
     cv = None
     try:
         setup = _setup_fit(model_file, data, vary, method, max_nfev, amplitudes, k0, set_, points_per_period,
-                           tolerance, max_periods)
+                           tolerance, max_periods, sensitivities=jacobian != "fd")
         opts = _fit_options(setup.model, static, static_weight, start, starts, prior, report_only, jacobian)
         if cross_validate and per_amplitude:
             from .errors import InputError  # noqa: PLC0415

@@ -224,3 +224,16 @@ def test_fit_options_validate():
     assert legacy.jacobian == "fd" and legacy.start == "file" and legacy.static is False
     assert FitOptions().uses_static(False) and not FitOptions().uses_static(True)
     assert set(resolve_vary(load_model(MODELS / "II.yaml"))) >= {"k_r", "eta_r"}
+
+
+def test_solver_without_sensitivities_falls_back_to_finite_differences():
+    from bushframe.solvers.rk4gl import RK4GLSettings
+
+    m = load_model(MODELS / "IV-1.yaml")
+    data = MeasuredData(np.array([1e-3, 1e-3]), np.array([5.0, 10.0]), np.array([1.4e6 + 1e5j, 1.9e6 + 6e5j]),
+                        K0=1.2e6)
+    res = fit(m, data, vary=["k_r"], method="rk4gl", settings=RK4GLSettings(points_per_period=32, tolerance=1e-4),
+              max_nfev=2, final_jacobian="last")
+    assert res.settings["jacobian"] == "fd"
+    assert any("computes no sensitivities" in n and "finite differences" in n for n in res.notes)
+    assert not any(s["stage"].startswith("multi-start") for s in res.stages)

@@ -93,6 +93,7 @@ class CrossValidation:
 
     @property
     def amplitudes(self) -> list[float]:
+        """The left-out amplitudes [m], in order."""
         return list(self.folds)
 
     @property
@@ -206,7 +207,9 @@ def _fold_job(model, data, a: float, full_fit, fit_kwargs) -> tuple:
         return model, fold_data, kwargs
     start = full_fit.model
     free = [k for k, p in full_fit.parameters.items() if not p.held]
-    kwargs.update(vary=free, start="file", extra_starts=[])
+    # from the full fit's optimum: a short polish, its held parameters held, no repolish at the final
+    # resolution (the prediction is evaluated there)
+    kwargs.update(vary=free, start="file", extra_starts=[], identifiability="report", final_resolution=False)
     kwargs.setdefault("method", full_fit.method)
     return start, fold_data, kwargs
 

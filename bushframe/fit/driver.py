@@ -18,6 +18,7 @@ from .problem import _Problem, _scaling, _table_weights, _used_parameters, resol
 from .result import (FitParameter, FitResult, PerAmplitudeFit, _distinct, _uncertainty, rms_by_amplitude,
                      static_stiffness)
 from .stages import FitRun
+from .starts import thin
 from .static import StaticTerm
 
 __all__ = ["fit", "Normalisation"]
@@ -140,7 +141,7 @@ def fit(model: Model, data, *, vary=None, per_amplitude: bool = False, method: s
     if amplitudes is not None:
         data = _select_amplitudes(data, amplitudes)
     norm = Normalisation(model, data, K0)
-    settings = settings if settings is not None else default_settings(model, method)
+    settings = settings if settings is not None else default_settings(model, method, opts.jacobian != "fd")
     _check_settings(method, settings)
     tol = 1e-10 if method == "tf" else 1e-8
     ctl = {"max_nfev": max_nfev, "diff_step": diff_step, "rcond": rcond, "final_jacobian": final_jacobian,
@@ -215,19 +216,24 @@ def _fit_one(model, data, free, method, settings, opts: FitOptions, norm: Normal
     run = FitRun(model, data, keys, scl, method, settings, _iterate_settings(method, settings, opts), norm.K0,
                  static, priors, opts, h_lm, ctl["progress"], ctl["log"], ctl["warm_start"])
     prob = run.problem()
+    if opts.jacobian != "fd" and prob.jacobian == "fd":
+        notes.append(f"solver {method!r} computes no sensitivities (Capability.SENSITIVITIES): the Jacobian "
+                     "is batched finite differences of K, and the fit starts without a multi-start")
     lo_u, hi_u = prob.lo, prob.hi
     span = np.where(np.isfinite(hi_u - lo_u), hi_u - lo_u, 1.0)
     u0 = np.clip(np.zeros(len(keys)), lo_u + 1e-9 * span, hi_u - 1e-9 * span)
-    prob.fun(u0)
+    prob.fun(u0, jacobian=False)
     _check_start(model, data, method, prob.cache)
     rms_start = rms_by_amplitude(amp, prob.cache[2], Km, norm.K0, prob.cache[3])
     u_start = _choose_start(run, prob, u0)
     max_nfev = ctl["max_nfev"] or (100 * (len(keys) + 1) if method == "tf" else 100)
     rcond_used = ctl["rcond"] if ctl["rcond"] is not None else _RCOND.get(method, 1e-4)
     u, opt = _polish_and_hold(run, prob, u_start, max_nfev, ctl["xtol"], ctl["ftol"], rcond_used)
-    prob, u = _final_resolution(run, prob, u, ctl["xtol"], ctl["ftol"])
-    r = prob.fun(u)
-    J_final, final_how = _final_jacobian(run, prob, u, opt, ctl["final_jacobian"], h_final)
+    final, u = _final_resolution(run, prob, u, ctl["xtol"], ctl["ftol"])
+    r = final.fun(u)
+    J_final, final_how = _final_jacobian(run, final, u, opt, ctl["final_jacobian"], h_final,
+                                         prob if final is not prob else None)
+    prob = final
     return _result(run, prob, u, r, J_final, final_how, opt, rms_start, rcond_used, norm, notes, max_nfev,
                    (ctl["xtol"], ctl["ftol"], h_lm, h_final), t0)
 
@@ -239,7 +245,11 @@ _PHASE_NFEV = 25
 def _polish_and_hold(run: FitRun, prob: _Problem, u: np.ndarray, max_nfev: int, xtol: float, ftol: float,
                      rcond: float):
     """The fit on all points, in phases: after each, hold the weak combinations (``freeze``) and go on
-    until LM converges with nothing new to hold or the budget ``max_nfev`` is spent."""
+    until LM converges with nothing new to hold or the budget ``max_nfev`` is spent.
+
+    Slow solvers after a multi-start walk the first phase on every second frequency (half the cost
+    of an evaluation, the same valley), then finish on all points.
+    """
     freeze = run.opts.identifiability == "freeze"
     if freeze:
         # directions the data cannot determine at all: held before LM walks along them (the weakly
@@ -247,15 +257,20 @@ def _polish_and_hold(run: FitRun, prob: _Problem, u: np.ndarray, max_nfev: int, 
         run.hold_once(prob, u, rcond, only_null=not run.opts.hold_at_start)
     phase = max_nfev if run.method == "tf" or not freeze else min(_PHASE_NFEV, max_nfev)
     used = 0
-    opt = None
-    while used < max_nfev and run.free_mask().any():
-        u, opt, n = run.polish(prob, u, min(phase, max_nfev - used), xtol, ftol,
-                               "fit on all points" if opt is None else "refit")
-        used += n
-        new = run.hold_once(prob, u, rcond) if freeze else []
-        if not new and opt.status != 0:
-            break
+    opt, on_all = None, False
+    if freeze and run.method != "tf" and run.uses_multistart() and len(run.data) >= 4 * len(run.keys):
+        half = run.problem(thin(run.data, max(2, int(len(run.data) / len(run.data.amplitudes()) / 2))))
+        u, opt, used = run.polish(half, u, phase, xtol, ftol, "fit on every second frequency")
         phase = max_nfev
+    while used < max_nfev and run.free_mask().any():
+        new = run.hold_once(prob, u, rcond) if freeze and opt is not None else []
+        if on_all and not new and opt.status != 0:
+            break
+        u, opt, n = run.polish(prob, u, min(phase, max_nfev - used), xtol, ftol,
+                               "refit on all points" if on_all else "fit on all points")
+        used, on_all, phase = used + n, True, max_nfev
+        if not freeze:
+            break
     return u, opt
 
 
@@ -308,15 +323,16 @@ def _final_resolution(run: FitRun, prob: _Problem, u: np.ndarray, xtol: float, f
     move it by more than 0.1 standard error (its predicted cost decrease
     above 0.01 of the residual variance).
     """
-    if run.iterate_settings is run.settings:
+    if run.iterate_settings is run.settings or not run.opts.final_resolution:
         return prob, u
     t0 = (time.perf_counter(), time.process_time())
     cost_it = 0.5 * float(prob.fun(u) @ prob.fun(u))
     final = run.problem(settings=run.settings)
-    r = final.fun(u)
+    r = final.fun(u, jacobian=False)
     cost = 0.5 * float(r @ r)
     free = run.free_mask()
-    step = _gauss_newton_decrease(final, u, free)
+    # the iterations' Jacobian at u (the resolutions differ by about k_tol) with the final residual
+    step = _gauss_newton_decrease(prob.jac(u), r, free)
     dof = max(int(np.sum(final.row_mask(final.cache[3]))) - int(free.sum()), 1)
     s2 = 2.0 * cost / dof
     run.log(f"  final resolution (k_tol {run.settings.k_tol:g}): cost {cost:.6g} (iterations: {cost_it:.6g}); "
@@ -325,23 +341,29 @@ def _final_resolution(run: FitRun, prob: _Problem, u: np.ndarray, xtol: float, f
                        "cpu_s": time.process_time() - t0[1], "cost": cost, "cost_iterations": cost_it,
                        "gauss_newton_gain": step})
     if step > 0.01 * s2 and free.any():
-        u, _, _ = run.polish(final, u, 10, xtol, ftol, "polish at the final resolution")
+        u, _, _ = run.polish(final, u, 6, xtol, ftol, "polish at the final resolution")
+        final.repolished = True
     return final, u
 
 
-def _gauss_newton_decrease(prob: _Problem, u: np.ndarray, free: np.ndarray) -> float:
+def _gauss_newton_decrease(J: np.ndarray, r: np.ndarray, free: np.ndarray) -> float:
     """Predicted cost decrease of one Gauss-Newton step over the entries ``free`` (inside the bounds or not)."""
     if not free.any():
         return 0.0
-    J = prob.jac(u)[:, free]
-    r = prob.fun(u)
+    J = J[:, free]
     g, *_ = np.linalg.lstsq(J, -r, rcond=1e-10)
     return float(0.5 * (r @ r - (r + J @ g) @ (r + J @ g)))
 
 
-def _final_jacobian(run: FitRun, prob: _Problem, u, opt, final_jacobian: str, h_final: float):
-    """The Jacobian of the uncertainty analysis and how it was made."""
+def _final_jacobian(run: FitRun, prob: _Problem, u, opt, final_jacobian: str, h_final: float, iterate=None):
+    """The Jacobian of the uncertainty analysis and how it was made.
+
+    With solver sensitivities and a solution not repolished at the final resolution: the
+    iterations' Jacobian at the same point (``iterate``; it differs by about k_tol).
+    """
     if prob.jacobian == "solver":
+        if iterate is not None and not getattr(prob, "repolished", False):
+            return iterate.jac(u), "solver sensitivities (iteration resolution)"
         return prob.jac(u), "solver sensitivities"
     if final_jacobian == "central" or opt is None or opt.jac is None:
         return prob.jac(u, central=True, h=h_final), "central differences"

@@ -46,20 +46,24 @@ def default_method(model: Model) -> str:
     return "hb" if hb_available() else "rk4gl"
 
 
-def default_settings(model: Model, method: str):
+def default_settings(model: Model, method: str, sensitivities: bool = False):
     """Solver settings for fitting with ``method``.
 
     rk4gl: ``N_h = 64`` points per period (|K| within about 0.1 % of
     ``N_h = 512`` for the paper's models up to 50 Hz) and a steady-state
     tolerance of 1e-5, so that finite differences are not swamped by the
-    transient residue. hb: ``k_tol = 1e-4`` (K resolved to 1e-4 between
-    harmonic counts; the finite-difference steps are chosen accordingly).
+    transient residue. hb: ``k_tol = 1e-4`` for finite-difference Jacobians
+    (K resolved to 1e-4 between harmonic counts; the steps are chosen
+    accordingly); with the solver's sensitivities (``sensitivities=True``,
+    exact derivatives of the discretisation they are evaluated at) the
+    solver's own default ``k_tol = 1e-3``, K to about 5e-4, ten times below
+    the 0.5 % noise of the shipped data, as ``bushframe run`` computes it.
     Any other solver: its settings from the model file.
     """
     cls = get_solver(method)
     opts = model.solver_options
     if method == "hb":
-        return cls.Settings(k_tol=1e-4)
+        return cls.Settings(k_tol=1e-3 if sensitivities else 1e-4)
     if method == "rk4gl":
         return cls.Settings(points_per_period=64, max_periods=max(int(opts.get("max_periods", 400)), 400),
                             tolerance=1e-5, history=opts.get("history"))
@@ -135,6 +139,7 @@ class Evaluator:
 
     @property
     def n(self) -> int:
+        """Number of points."""
         return self.amp.size
 
     def values_for(self, overrides: dict[str, float]) -> dict[str, np.ndarray]:

@@ -71,6 +71,10 @@ class FitOptions:
         standard error. None: iterate at the settings' own.
     iterate_harmonics : int
         hb: harmonics of the first level of the LM iterations.
+    final_resolution : bool
+        Re-solve (and if needed repolish) the solution at the settings' own
+        resolution (False: report the iterations' resolution; cross-validation
+        folds, whose prediction is evaluated at the settings' resolution anyway).
     """
 
     jacobian: str = "auto"
@@ -88,6 +92,7 @@ class FitOptions:
     priors: list = field(default_factory=list)
     iterate_k_tol: float | None = 3e-3
     iterate_harmonics: int = 4
+    final_resolution: bool = True
 
     def __post_init__(self):
         checks = {"jacobian": ("auto", "solver", "fd"), "discretisation": ("auto", "resolve"),
@@ -112,9 +117,11 @@ class FitOptions:
         return (not per_amplitude) if self.static is None else bool(self.static)
 
     def replace(self, **changes) -> "FitOptions":
+        """A copy with some fields changed (validated)."""
         return replace(self, **changes)
 
     def record(self) -> dict:
+        """The options as plain data (fit.json ``settings.options``)."""
         out = {f.name: getattr(self, f.name) for f in fields(self)}
         out["priors"] = [p if isinstance(p, str) else getattr(p, "text", str(p)) for p in self.priors]
         return out

@@ -66,19 +66,23 @@ class Prior:
         return Prior(self.key, self.value, self.sd, self.relative, j, float(u_prior), float(sd_u))
 
     def residual(self, u) -> float:
+        """``(u - u_prior) / sd_u`` at the scaled parameters ``u`` [-]."""
         return (float(u[self.index]) - self.u_prior) / self.sd_u
 
     def jacobian_row(self, n: int) -> np.ndarray:
+        """The residual's derivative in ``u`` (1, n)."""
         row = np.zeros((1, n))
         row[0, self.index] = 1.0 / self.sd_u
         return row
 
     @property
     def text(self) -> str:
+        """``key = value +- sd`` for the report."""
         sd = f"{100 * self.sd:g} %" if self.relative else f"{self.sd:g} (SI)"
         return f"{self.key} = {self.value:.6g} +- {sd}"
 
     def record(self) -> dict:
+        """The prior as plain data (fit.json ``priors``)."""
         return {"key": self.key, "value": self.value, "sd": self.sd, "relative": self.relative, "text": self.text}
 
 

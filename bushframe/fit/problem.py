@@ -239,9 +239,6 @@ class _Problem:
             raise ValueError(f"discretisation must be 'resolve' or 'fixed', got {discretisation!r}")
         self.jacobian = jacobian if ev.has_sensitivities else "fd"
         self.fixed = discretisation == "fixed" and warmable
-        #: sensitivities only where LM asks for a Jacobian (warm solvers: a Newton re-solve from the point's
-        #: own state costs far less than sensitivities at every trial point LM rejects)
-        self.lazy = self.jacobian == "solver" and self.fixed
         #: fixed discretisation: the latest state of every point (None before the first evaluation)
         self.state = None
         self.static = static
@@ -252,6 +249,8 @@ class _Problem:
         self.held: set = set()
         self.nfev = 0
         self.njev = 0
+        #: set when the fit polished at this problem's resolution after the iterations
+        self.repolished = False
         self.lo, self.hi = scl.bounds_u()
 
     # ------------------------------------------------------------------ layout of the residual
@@ -277,11 +276,17 @@ class _Problem:
         self.cache = None
 
     # ------------------------------------------------------------------ residual
-    def fun(self, u):
+    def fun(self, u, jacobian: bool = True):
+        """The residual at ``u`` (cached); with solver sensitivities their Jacobian too, unless ``jacobian=False``.
+
+        Sensitivities come with every evaluation: LM rejects few steps (about 1 in 5 on IV-1), fewer
+        than a second solve at each accepted point would cost. A point evaluated without them gets
+        them from one more solve, warm-started at its own states, when :meth:`jac` asks.
+        """
         u = np.asarray(u, dtype=float)
         if self.cache is not None and np.array_equal(self.cache[0], u):
             return self.cache[1]
-        sens = self._live_targets() if self.jacobian == "solver" and not self.lazy else None
+        sens = self._live_targets() if self.jacobian == "solver" and jacobian else None
         start = self.state if self.fixed else None
         b = self.ev.evaluate(self.sets([u]), start=start, sensitivities=sens)
         K, ok = b.K[0], b.ok[0]
@@ -356,7 +361,7 @@ class _Problem:
         """
         u = np.asarray(u, dtype=float)
         self.fun(u)
-        if self.jacobian == "solver" and not central and self.cache_jac is None and self.lazy:
+        if self.jacobian == "solver" and not central and self.cache_jac is None:
             self._sensitivities_at(u)
         if self.jacobian == "solver" and not central and self.cache_jac is not None:
             self.njev += 1
@@ -372,11 +377,10 @@ class _Problem:
         return np.concatenate(jac)
 
     def _sensitivities_at(self, u) -> None:
-        """The Jacobian at the cached point ``u`` from one solve warm-started at its own states (lazy mode)."""
+        """The Jacobian at the cached point ``u`` from one more solve with sensitivities (warm at its states)."""
         ok = self.cache[3]
         b = self.ev.evaluate(self.sets([u]), start=self.cache_state, sensitivities=self._live_targets())
-        both = ok & b.ok[0]
-        jac = [self._data_jacobian(u, {k: v[0] for k, v in b.dK.items()}, both)]
+        jac = [self._data_jacobian(u, {k: v[0] for k, v in b.dK.items()}, ok & b.ok[0])]
         self._extra_terms(u, [], jac)
         self.cache_jac = np.concatenate(jac)
 

@@ -116,6 +116,7 @@ class FitParameter:
 
     @property
     def relative_stderr(self) -> float | None:
+        """``|stderr / value|`` [-] (None without a standard error or at 0)."""
         if self.stderr is None or self.value == 0:
             return None
         return abs(self.stderr / self.value)
@@ -237,6 +238,7 @@ class FitResult:
 
     @property
     def keys(self) -> list[str]:
+        """The free entry keys, in fit order."""
         return list(self.parameters)
 
     @property
@@ -251,6 +253,7 @@ class FitResult:
 
     @property
     def amplitudes(self) -> list[float]:
+        """The fitted amplitudes [m]."""
         return list(self.rms)
 
     def record(self) -> dict:
@@ -334,17 +337,21 @@ class PerAmplitudeFit:
 
     @property
     def success(self) -> bool:
+        """Whether every per-amplitude fit succeeded."""
         return all(r.success for r in self.results.values())
 
     @property
     def method(self) -> str:
+        """The evaluation method of the fits."""
         return next(iter(self.results.values())).method
 
     @property
     def model_name(self) -> str:
+        """The fitted model's name."""
         return next(iter(self.results.values())).model.name
 
     def record(self) -> dict:
+        """JSON-ready dictionary of all per-amplitude fits."""
         return jsonable({"per_amplitude": True, "model": self.model_name, "method": self.method,
                           "success": self.success, "elapsed_s": self.elapsed_s,
                           "rms_error": {amplitude_key(a): v for a, v in self.rms.items()},

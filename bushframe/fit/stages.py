@@ -126,12 +126,14 @@ class FitRun:
 
     # ------------------------------------------------------------------ starts
     def uses_multistart(self) -> bool:
+        """Whether the fit starts with a multi-start (``start``; ``auto``: solvers with sensitivities)."""
         start = self.opts.start
         if start == "multistart":
             return True
         return start == "auto" and self.opts.jacobian != "fd" and _fast(self.method)
 
     def uses_staged(self) -> bool:
+        """Whether a nonlinear model starts from its small-signal (transfer-function) fit."""
         start = self.opts.start
         return start in ("staged", "multistart", "auto") and not self.model.is_linear() and self.method != "tf"
 

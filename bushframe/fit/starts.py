@@ -103,11 +103,14 @@ def quasi_random_starts(center: np.ndarray, lo: np.ndarray, hi: np.ndarray, log:
     return out
 
 
-def multistart(prob, starts: list, labels: list, free: np.ndarray, max_nfev: int, log=None) -> list[StartOutcome]:
+def multistart(prob, starts: list, labels: list, free: np.ndarray, max_nfev: int, log=None,
+               agree: int = 3, rtol: float = 1e-3) -> list[StartOutcome]:
     """A short fit of ``prob`` from each start (fresh discretisation each); outcomes best first.
 
-    A start whose fit raises (a model the solver cannot evaluate there) is
-    skipped; ``log`` receives one line per start.
+    Stops early once ``agree`` starts have ended within ``rtol`` of the best
+    cost (one basin: more starts would find it again). A start whose fit
+    raises (a model the solver cannot evaluate there) is skipped; ``log``
+    receives one line per start.
     """
     from ..errors import BushframeError  # noqa: PLC0415
 
@@ -126,6 +129,11 @@ def multistart(prob, starts: list, labels: list, free: np.ndarray, max_nfev: int
         out.append(StartOutcome(np.asarray(u_s, dtype=float), opt.x, cost, prob.nfev - nfev0, label))
         if log:
             log(f"start {label}: cost {cost:.6g} after {prob.nfev - nfev0} evaluations")
+        best = min(o.cost for o in out)
+        if agree and sum(o.cost <= best * (1 + rtol) for o in out) >= agree and len(out) < len(starts):
+            if log:
+                log(f"{agree} starts agree on the best cost: the other starts are skipped")
+            break
     return sorted(out, key=lambda o: o.cost)
 
 

@@ -39,6 +39,8 @@ class TransferFunctionSolver(Solver):
     default_chunk_rows = 100_000
 
     def solve(self, asm, prep, freq_hz, amp_pp_m, *, progress=None, start=None, sensitivities=None) -> SteadyState:
+        """``K(i w)`` of every row (see :meth:`Solver.solve <bushframe.solvers.base.Solver.solve>`); with
+        ``sensitivities`` also ``dK/dtheta`` (:func:`tf_sensitivities`)."""
         freq = np.asarray(freq_hz, dtype=float) * np.ones(prep.B)
         B = len(freq)
         with np.errstate(all="ignore"):
@@ -65,6 +67,7 @@ class TransferFunctionSolver(Solver):
                            sensitivities=sens, settings=self.settings)
 
     def memory_per_row(self, asm) -> MemoryEstimate:
+        """Small dense complex systems per row."""
         lay = asm.layout
         n = len(lay.mech_free) + len(lay.hyd_free) + len(lay.branches) + 1
         return MemoryEstimate(16.0 * (3 * n * n + 4 * n), 0.0, "the transfer function")

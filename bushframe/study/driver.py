@@ -68,7 +68,7 @@ def _prepare(data, out_dir, quick, method, models_dir, options, log) -> StudyRun
     if nl_method == "rk4gl":
         settings = RK4GLSettings(points_per_period=opts.points_per_period, tolerance=opts.tolerance, max_periods=400)
     else:
-        settings = default_settings(models["IV-1"], nl_method)
+        settings = default_settings(models["IV-1"], nl_method, opts.fit_options.jacobian != "fd")
     return StudyRun(out=out, opts=opts, quick=quick, measured=measured, data=used, models_dir=mdir, models=models,
                     method=nl_method, settings=settings, log=log)
 
@@ -110,7 +110,7 @@ def _nonlinear_models(run: StudyRun) -> None:
                                                ("model IV-1", "--", "tab:green",
                                                 figures.curve_from_fit(run.fits["IV-1"]))],
                          "models III and IV-1 (fitted jointly)")
-    fit_jointly(run, "IV-2", iv2_start(run))
+    fit_jointly(run, "IV-2", iv2_start(run), start="file")
     figures.save_spectra(run, 15, "III_IV-2", [("model III [1]", "-", "tab:blue", curves_iii),
                                                ("model IV-2", "--", "tab:purple",
                                                 figures.curve_from_fit(run.fits["IV-2"]))],

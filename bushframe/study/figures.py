@@ -281,8 +281,11 @@ def iv1_sensitivity(run: StudyRun) -> None:
     t0 = time.perf_counter()
     freqs = np.asarray(run.opts.sensitivity_freqs, float)
     amps = SENSITIVITY_AMPLITUDES
+    settings = run.settings
+    if run.method == "hb":   # curves for the eye: K to about 2e-3 (the fitter's iteration resolution) is plenty
+        settings = settings.replace(k_tol=max(settings.k_tol, 3e-3), harmonics=min(settings.harmonics, 4))
     evaluator = Evaluator(fitted_iv1, np.repeat(amps, freqs.size), np.tile(freqs, len(amps)), run.method,
-                          run.settings)
+                          settings)
     for num, pname, lo_factor, hi_factor in SENSITIVITY_CASES:
         base = float(fitted_iv1.parameters[pname].value)
         lo_value, hi_value = base * lo_factor, base * hi_factor

@@ -79,15 +79,16 @@ def fit_linear_models(run: StudyRun) -> None:
 
 
 # ----------------------------------------------------------------------------- 2. nonlinear III, IV-0, IV-1, IV-2
-def fit_jointly(run: StudyRun, name: str, start: Model, extra_starts=()) -> FitResult:
+def fit_jointly(run: StudyRun, name: str, start: Model, extra_starts=(), **option_changes) -> FitResult:
     """Fit nonlinear model ``name`` from ``start`` to all amplitudes at once (the fitter's own starts, with
-    ``extra_starts`` as more candidates); logs the stages, then cross-validates when asked."""
+    ``extra_starts`` as more candidates, ``option_changes`` of its :class:`~bushframe.fit.FitOptions`);
+    logs the stages, then cross-validates when asked."""
     t0 = time.perf_counter()
     run.log(f"fitting {name} jointly ({run.method}) ...")
     nonlinear_vary = run.opts.nonlinear_vary or {}
     r = fit(start, run.data, vary=nonlinear_vary.get(name), method=run.method, settings=run.settings,
             max_nfev=run.opts.nonlinear_max_nfev, final_jacobian=run.opts.final_jacobian,
-            log=run.log, options=run.opts.fit_options.replace(extra_starts=list(extra_starts)))
+            log=run.log, options=run.opts.fit_options.replace(extra_starts=list(extra_starts), **option_changes))
     r.start_model = run.models[name]
     run.timings[f"{name} (joint fit, {run.method})"] = time.perf_counter() - t0
     run.log(f"  {name}: RMS " + ", ".join(f"{amplitude_key(a)} {pct(v)}" for a, v in r.rms.items())

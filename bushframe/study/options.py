@@ -56,7 +56,7 @@ class StudyOptions:
     cv_max_nfev : int or None
         Residual evaluations of each cross-validation fold.
     cv_workers : int
-        Folds fitted in parallel worker processes.
+        Folds fitted in parallel worker processes (default 2: the folds are independent).
     """
 
     freq_stride: int = 1
@@ -72,7 +72,7 @@ class StudyOptions:
     fit_options: FitOptions = field(default_factory=FitOptions)
     cross_validate: bool = True
     cv_max_nfev: int | None = 30
-    cv_workers: int = 1
+    cv_workers: int = 2
 
     @classmethod
     def quick(cls) -> "StudyOptions":

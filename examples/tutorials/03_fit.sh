@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Tutorial 3: fit a model to measured dynamic stiffness.
 # Run from the repository root:   bash examples/tutorials/03_fit.sh
-# NONLINEAR=1 also fits the nonlinear model IV-1 (about 10 s more, harmonic balance).
+# NONLINEAR=1 also fits the nonlinear model IV-1 (about 15 s more, harmonic balance).
 set -euo pipefail
 OUT=${OUT:-out/tutorial-fit}
 DATA=${DATA:-examples/data/measured_dynamic_stiffness.csv}
@@ -22,6 +22,8 @@ PY
 bushframe run "$OUT/II/fitted-0.1mm.yaml" --amplitudes 0.1 --data "$DATA" --out "$OUT/II-0.1mm" --quiet
 
 # 4. optional: one parameter set for all amplitudes of the nonlinear model IV-1
+#    (four free parameters, two amplitudes; drop --vary and --amplitudes for the full fit, about 25 s,
+#    and add --cross-validate to predict each amplitude from a fit to the others)
 if [ "${NONLINEAR:-0}" = 1 ]; then
     bushframe fit model_defs/IV-1.yaml --data "$DATA" --vary k_r,eta_c,mu_c,xi_R \
         --amplitudes 0.1,2.0 --out "$OUT/IV-1"

@@ -13,7 +13,9 @@ class HarmonicBalanceSolver(Solver):
 
     Exact fractional derivatives per harmonic, exact Jacobians from the element
     partials, harmonics and instants adapted per row until ``K`` settles to
-    ``k_tol``; every converged row hands back its state as a warm start.
+    ``k_tol``; every converged row hands back its state as a warm start. With
+    ``sensitivities=`` also ``dK/dtheta`` at the converged balance, by the
+    implicit function theorem (:mod:`bushframe.solvers.hb.sensitivity`).
     """
 
     name = "hb"
