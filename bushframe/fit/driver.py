@@ -240,6 +240,8 @@ def _fit_one(model, data, free, method, settings, opts: FitOptions, norm: Normal
 
 #: Residual evaluations of one polish phase before the weak combinations are looked for (slow solvers).
 _PHASE_NFEV = 25
+#: The first polish phase of slow solvers uses every ``_PHASE_THIN``-th frequency.
+_PHASE_THIN = 2
 
 
 def _polish_and_hold(run: FitRun, prob: _Problem, u: np.ndarray, max_nfev: int, xtol: float, ftol: float,
@@ -247,8 +249,8 @@ def _polish_and_hold(run: FitRun, prob: _Problem, u: np.ndarray, max_nfev: int, 
     """The fit on all points, in phases: after each, hold the weak combinations (``freeze``) and go on
     until LM converges with nothing new to hold or the budget ``max_nfev`` is spent.
 
-    Slow solvers after a multi-start walk the first phase on every second frequency (half the cost
-    of an evaluation, the same valley), then finish on all points.
+    Slow solvers (hb with sensitivities) walk the first phase on every second frequency (half the
+    cost of an evaluation, the same valley), then finish on all points.
     """
     freeze = run.opts.identifiability == "freeze"
     if freeze:
@@ -258,8 +260,8 @@ def _polish_and_hold(run: FitRun, prob: _Problem, u: np.ndarray, max_nfev: int, 
     phase = max_nfev if run.method == "tf" or not freeze else min(_PHASE_NFEV, max_nfev)
     used = 0
     opt, on_all = None, False
-    if freeze and run.method != "tf" and run.uses_multistart() and len(run.data) >= 4 * len(run.keys):
-        half = run.problem(thin(run.data, max(2, int(len(run.data) / len(run.data.amplitudes()) / 2))))
+    if freeze and run.method != "tf" and prob.fixed and len(run.data) >= 4 * len(run.keys):
+        half = run.problem(thin(run.data, max(2, int(len(run.data) / len(run.data.amplitudes()) / _PHASE_THIN))))
         u, opt, used = run.polish(half, u, phase, xtol, ftol, "fit on every second frequency")
         phase = max_nfev
     while used < max_nfev and run.free_mask().any():
@@ -341,7 +343,7 @@ def _final_resolution(run: FitRun, prob: _Problem, u: np.ndarray, xtol: float, f
                        "cpu_s": time.process_time() - t0[1], "cost": cost, "cost_iterations": cost_it,
                        "gauss_newton_gain": step})
     if step > 0.01 * s2 and free.any():
-        u, _, _ = run.polish(final, u, 6, xtol, ftol, "polish at the final resolution")
+        u, _, _ = run.polish(final, u, 4, xtol, ftol, "polish at the final resolution")
         final.repolished = True
     return final, u
 

@@ -41,7 +41,7 @@ class FitOptions:
         ``auto``: ``multistart`` (staged for nonlinear models) where the solver
         has sensitivities, else ``staged`` (nonlinear) or ``file``.
     n_starts : int, optional
-        Starts of the multi-start (default 4 for tf, 5 for hb), counting the
+        Starts of the multi-start (default 4), counting the
         centre, the file values and ``extra_starts``.
     extra_starts : list of dict, optional
         More candidate starts (entry key -> SI value, e.g. another model's fit).
@@ -84,7 +84,7 @@ class FitOptions:
     start: str = "auto"
     n_starts: int | None = None
     extra_starts: list = field(default_factory=list)
-    short_nfev: int = 8
+    short_nfev: int = 6
     seed: int = 0
     identifiability: str = "freeze"
     max_sd: float = 1.0

@@ -151,9 +151,9 @@ class FitRun:
             free[j] = False
         invisible = [k for k, f in zip(self.keys, free) if not f and k not in self.held]
         cands = [u0] + quasi_random_starts(u0, prob.lo, prob.hi, self.scl.log, 3, seed=self.opts.seed)
-        outs = multistart(prob, cands, ["file"] + [f"qmc{i}" for i in range(1, len(cands))], free, 20)
+        outs = multistart(prob, cands, ["file"] + [f"qmc{i}" for i in range(1, len(cands))], free, 12)
         best = outs[0]
-        opt = run_lm(prob, best.u, free, 60, 1e-10, 1e-10)
+        opt = run_lm(prob, best.u, free, 40, 1e-10, 1e-10)
         self._stage("small-signal start (tf, smallest amplitude)", t0, amplitude_m=a_min, points=len(da),
                     free=[k for k, f in zip(self.keys, free) if f], held_at_start=invisible,
                     cost=float(opt.cost), starts=len(cands))
@@ -164,7 +164,7 @@ class FitRun:
     def best_start(self, centre: np.ndarray, labelled: list[tuple[str, np.ndarray]]) -> np.ndarray:
         """Short fits on thinned data from the centre, ``labelled`` candidates and quasi-random starts; the best."""
         t0 = _clock()
-        n_starts = self.opts.n_starts or (4 if self.method == "tf" else 5)
+        n_starts = self.opts.n_starts or 4
         starts = [("centre", centre)] + [(lab, u) for lab, u in labelled if not np.allclose(u, centre)]
         lo, hi = self.scl.bounds_u()
         qmc = quasi_random_starts(centre, lo, hi, self.scl.log, max(0, n_starts - len(starts)), seed=self.opts.seed)

@@ -79,14 +79,14 @@ def fit_linear_models(run: StudyRun) -> None:
 
 
 # ----------------------------------------------------------------------------- 2. nonlinear III, IV-0, IV-1, IV-2
-def fit_jointly(run: StudyRun, name: str, start: Model, extra_starts=(), **option_changes) -> FitResult:
-    """Fit nonlinear model ``name`` from ``start`` to all amplitudes at once (the fitter's own starts, with
+def fit_jointly(run: StudyRun, name: str, start_model: Model, extra_starts=(), **option_changes) -> FitResult:
+    """Fit nonlinear model ``name`` from ``start_model`` to all amplitudes at once (the fitter's own starts, with
     ``extra_starts`` as more candidates, ``option_changes`` of its :class:`~bushframe.fit.FitOptions`);
     logs the stages, then cross-validates when asked."""
     t0 = time.perf_counter()
     run.log(f"fitting {name} jointly ({run.method}) ...")
     nonlinear_vary = run.opts.nonlinear_vary or {}
-    r = fit(start, run.data, vary=nonlinear_vary.get(name), method=run.method, settings=run.settings,
+    r = fit(start_model, run.data, vary=nonlinear_vary.get(name), method=run.method, settings=run.settings,
             max_nfev=run.opts.nonlinear_max_nfev, final_jacobian=run.opts.final_jacobian,
             log=run.log, options=run.opts.fit_options.replace(extra_starts=list(extra_starts), **option_changes))
     r.start_model = run.models[name]
@@ -98,7 +98,7 @@ def fit_jointly(run: StudyRun, name: str, start: Model, extra_starts=(), **optio
     cv = None
     if run.opts.cross_validate:
         t1 = time.perf_counter()
-        cv = cross_validate(start, run.data, full_fit=r, method=run.method, settings=run.settings,
+        cv = cross_validate(start_model, run.data, full_fit=r, method=run.method, settings=run.settings,
                             max_nfev=run.opts.cv_max_nfev, final_jacobian=run.opts.final_jacobian,
                             options=run.opts.fit_options, workers=run.opts.cv_workers, log=run.log)
         run.cv[name] = cv
