@@ -12,10 +12,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import List, Optional
 
-import numpy as np
 import typer
 
-from .cli_support import EXIT_INTERRUPT, EXIT_NOT_CONVERGED, err, fail, guard, interrupts_deferred, parse_amplitudes
+from .cli_support import (EXIT_INTERRUPT, EXIT_NOT_CONVERGED, err, fail, guard, interrupts_deferred, parse_amplitudes,
+                          say_note)
 
 __all__ = ["register", "fit_command", "study_command", "parse_vary"]
 
@@ -184,8 +184,10 @@ def _report_fit(res, paths: dict, quiet: bool, cv=None) -> None:
 
 
 def fit_command(
-    model_file: Path = typer.Argument(..., help="model file (YAML), e.g. model_defs/II.yaml"),
-    data: Path = typer.Option(..., "--data", help="measured dynamic stiffness CSV"),
+    model_file: Path = typer.Argument(..., help="model file (YAML), e.g. model_defs/II.yaml, or the name of a "
+                                                "shipped model (bushframe models), e.g. II"),
+    data: Path = typer.Option(..., "--data", help="measured dynamic stiffness CSV (or the shipped example "
+                                                  "measured_dynamic_stiffness.csv)"),
     vary: Optional[str] = typer.Option(None, help="free parameters, comma list (overrides 'vary: true' of the "
                                                   "model file); a table name frees all its entries, "
                                                   "A_x@0.1mm one entry"),
@@ -243,10 +245,16 @@ def fit_command(
     from .errors import BushframeError  # noqa: PLC0415
     from .fit import fit, write_fit  # noqa: PLC0415
 
+    from .resources import resolve_data  # noqa: PLC0415
+
     cv = None
     try:
+        found = resolve_data(data)
+        say_note(found.note, quiet)
+        data = found.path
         setup = _setup_fit(model_file, data, vary, method, max_nfev, amplitudes, k0, set_, points_per_period,
                            tolerance, max_periods, sensitivities=jacobian != "fd")
+        say_note(setup.model.source.note, quiet)
         opts = _fit_options(setup.model, static, static_weight, start, starts, prior, report_only, jacobian)
         if cross_validate and per_amplitude:
             from .errors import InputError  # noqa: PLC0415
@@ -299,6 +307,8 @@ def _cross_validation(setup, res, kwargs, log):
     """Leave-one-amplitude-out cross-validation of the joint fit ``res`` on the fitted amplitudes."""
     from dataclasses import replace  # noqa: PLC0415
 
+    import numpy as np  # noqa: PLC0415
+
     from .fit import cross_validate  # noqa: PLC0415
 
     data = setup.measured
@@ -313,7 +323,8 @@ def _cross_validation(setup, res, kwargs, log):
 
 
 def study_command(
-    data: Path = typer.Option(..., "--data", help="measured dynamic stiffness CSV"),
+    data: Path = typer.Option(..., "--data", help="measured dynamic stiffness CSV (or the shipped example "
+                                                  "measured_dynamic_stiffness.csv)"),
     out_dir: Path = typer.Option(Path("study-out"), "--out", help="output folder (report.md and figures)"),
     quick: bool = typer.Option(False, "--quick", help="fewer frequencies, iterations and time steps (smoke run)"),
     method: Optional[str] = typer.Option(None, help="evaluation of the nonlinear models: hb or rk4gl "
@@ -328,8 +339,11 @@ def study_command(
     Example:
 
       bushframe study --data examples/data/measured_dynamic_stiffness.csv --out study
+
+      bushframe study --data measured_dynamic_stiffness.csv --quick --out study   (the shipped data, any folder)
     """
     from .errors import BushframeError  # noqa: PLC0415
+    from .resources import resolve_data  # noqa: PLC0415
     from .study import run_study  # noqa: PLC0415
 
     def log(msg: str) -> None:
@@ -338,6 +352,9 @@ def study_command(
 
     try:
         with guard(verbose):
+            found = resolve_data(data)
+            say_note(found.note, quiet)
+            data = found.path
             res = run_study(data, out_dir, quick=quick, method=method, models_dir=models, log=log)
     except (BushframeError, KeyError) as exc:
         fail(exc)

@@ -11,14 +11,17 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 import typer
 from rich.markup import escape
 
 from .cli_support import (EXIT_INTERRUPT, EXIT_NOT_CONVERGED, ProgressBar, err, interrupts_deferred,
                           parse_amplitudes, parse_freqs, parse_size, sigterm_as_interrupt)
 from .errors import BushframeError, InputError
+
+if TYPE_CHECKING:  # annotations only: numpy loads when a command computes
+    import numpy as np
 
 __all__ = ["RunSetup", "check_run_options", "setup_run", "check_out_dir", "announce_run", "run_record",
            "sweep_keeping_partials", "write_complete_results", "report_run"]
@@ -49,6 +52,21 @@ def _solver_settings(model, meth, flags: dict, assignments: list[str], quiet: bo
         err.print(f"[yellow]note:[/] {', '.join(ignored)} only apply to --method {_solvers_with(ignored)}; "
                   f"ignored for {meth}", markup=True)
     return solver.settings.replace(**changes).validate()
+
+
+def _scalar(raw: str):
+    """A command-line value: an int or float when it reads as one (``1e-4`` too), else a YAML scalar."""
+    import yaml  # noqa: PLC0415
+
+    text = raw.strip()
+    if not text:
+        return None
+    for convert in (int, float):
+        try:
+            return convert(text)
+        except ValueError:
+            pass
+    return yaml.safe_load(text)
 
 
 def _solvers_with(flags: list[str]) -> str:
@@ -83,7 +101,7 @@ def _assignments(settings_type, assignments: list[str]) -> dict:
                              hint=f"settings of this solver: {', '.join(names)}"
                                   + (f"; did you mean {sugg!r}?" if sugg else ""))
         try:
-            out[key] = yaml.safe_load(raw) if raw.strip() else None
+            out[key] = _scalar(raw)
         except yaml.YAMLError:
             raise InputError(f"--solver-setting {text!r}: the value is not a number, word or true/false",
                              file="command line") from None
@@ -278,14 +296,18 @@ def sweep_keeping_partials(setup: RunSetup, out_dir: Path, fmt: str, extra: dict
         raise typer.Exit(EXIT_INTERRUPT) from None
 
 
-def write_complete_results(res, setup: RunSetup, out_dir: Path, fmt: str, extra: dict, no_plot: bool) -> dict:
-    """stiffness.csv/json, run.json and the plot, as one set (an interrupt waits for all of them)."""
+def write_complete_results(res, setup: RunSetup, out_dir: Path, fmt: str, extra: dict, no_plot: bool,
+                           plotter=None) -> dict:
+    """stiffness.csv/json, run.json and the plot, as one set (an interrupt waits for all of them).
+
+    ``plotter`` draws the PNG (a :class:`~bushframe.plot_worker.PlotWorker`'s ``png``; default in-process).
+    """
     from .output import write_results  # noqa: PLC0415
 
     try:
         with interrupts_deferred():
             return write_results(res, setup.model, out_dir, data=setup.measured, plot=not no_plot, extra=extra,
-                                 fmt=fmt)
+                                 fmt=fmt, plotter=plotter)
     except KeyboardInterrupt:
         err.print(f"interrupted; the sweep had finished and its complete results were written to {out_dir}")
         raise typer.Exit(EXIT_INTERRUPT) from None
@@ -293,11 +315,14 @@ def write_complete_results(res, setup: RunSetup, out_dir: Path, fmt: str, extra:
 
 def report_run(res, paths: dict, quiet: bool, verbose: bool) -> None:
     """Points converged and files written, the warnings; exit 3 when some points did not converge."""
-    n_bad = int(np.sum(~res.converged))
+    n_bad = int((~res.converged).sum())
     if not quiet:
         err.print(f"{len(res.K) - n_bad}/{len(res.K)} points converged in {res.elapsed_s:.2f} s; wrote "
                   + ", ".join(str(p) for p in paths.values()))
     _report_warnings(res, quiet, verbose)
+    for loss in res.settings.get("worker_losses") or ():
+        err.print(f"[yellow]warning:[/] worker process {loss['pid']} died (exit code {loss['exitcode']}) while "
+                  f"solving chunk {loss['chunk']} (attempt {loss['attempt']}); {loss['outcome']}", markup=True)
     if n_bad:
         err.print(f"[yellow]warning:[/] {n_bad} point(s) did not converge: {escape('; '.join(res.reasons()))}",
                   markup=True)

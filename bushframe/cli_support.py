@@ -10,17 +10,20 @@ import contextlib
 import re
 import signal
 import traceback
+from typing import TYPE_CHECKING
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.markup import escape
 
 from .errors import BushframeError, InputError, PluginError
 
+if TYPE_CHECKING:  # annotations only: numpy loads when a command computes
+    import numpy as np
+
 __all__ = ["EXIT_OK", "EXIT_INTERNAL", "EXIT_INPUT", "EXIT_NOT_CONVERGED", "EXIT_PLUGIN", "EXIT_INTERRUPT",
            "err", "out", "parse_freqs", "parse_amplitudes", "parse_size", "fail", "internal_error", "guard",
-           "sigterm_as_interrupt", "interrupts_deferred", "ProgressBar"]
+           "sigterm_as_interrupt", "interrupts_deferred", "ProgressBar", "say_note"]
 
 EXIT_OK, EXIT_INPUT, EXIT_NOT_CONVERGED, EXIT_PLUGIN, EXIT_INTERRUPT = 0, 2, 3, 4, 130
 EXIT_INTERNAL = 1
@@ -31,12 +34,24 @@ err = Console(stderr=True, highlight=False, markup=False, soft_wrap=True)
 out = Console(highlight=False, markup=False, soft_wrap=True)
 
 
+def say_note(text: str, quiet: bool = False) -> None:
+    """Print ``note: TEXT`` on stderr (nothing when ``text`` is empty or with --quiet).
+
+    Used for the file a bare model or data name was resolved to
+    (:mod:`bushframe.resources`).
+    """
+    if text and not quiet:
+        err.print(f"[yellow]note:[/] {escape(text)}", markup=True)
+
+
 # ---------------------------------------------------------------------------
 # parsing of the grid and memory options
 # ---------------------------------------------------------------------------
 
 def parse_freqs(text: str) -> np.ndarray:
     """``"1:50:1"`` (inclusive) or ``"1,2,5"`` -> frequencies [Hz]."""
+    import numpy as np  # noqa: PLC0415 - numpy only when a command computes (not for --help)
+
     hint = "give start:stop:step in Hz (stop included), e.g. 1:50:1, or a comma list 5,10,20"
     try:
         if ":" in text:
@@ -71,6 +86,8 @@ def parse_freqs(text: str) -> np.ndarray:
 
 def parse_amplitudes(text: str) -> np.ndarray:
     """``"0.1,0.5,1.0,2.0"`` (peak-to-peak mm) -> amplitudes [m]."""
+    import numpy as np  # noqa: PLC0415
+
     try:
         vals = np.array([float(p) for p in text.split(",") if p.strip()])
     except ValueError:
@@ -125,6 +142,8 @@ def internal_error(exc: BaseException, verbose: bool) -> None:
 @contextlib.contextmanager
 def guard(verbose: bool = False):
     """User errors -> message and exit 2/4; Ctrl-C -> 130; anything else -> internal error, exit 1."""
+    import numpy as np  # noqa: PLC0415
+
     try:
         with np.errstate(all="ignore"):
             yield

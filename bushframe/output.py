@@ -29,9 +29,13 @@ from pathlib import Path
 
 import numpy as np
 
+from typing import TYPE_CHECKING
+
 from . import __version__
 from .errors import InputError
-from .sweep import SweepResult
+
+if TYPE_CHECKING:  # annotations only: writing a table needs no solver machinery
+    from .sweep import SweepResult
 
 __all__ = ["jsonable", "CSV_COLUMNS", "FORMATS", "atomic_write", "stiffness_csv_text", "stiffness_json_text",
            "stiffness_rows", "write_results", "write_partial", "clear_partial", "partial_paths",
@@ -192,17 +196,24 @@ def run_record(res: SweepResult, model, extra: dict | None = None) -> dict:
 
     Only computed rows are listed (all of them for a complete sweep).
     """
+    B = len(res.K)
+    # every per-row diagnostic as plain JSON data once (not value by value)
+    cols: dict = {}
+    for k, v in res.diagnostics.items():
+        if v is None:
+            continue
+        if isinstance(v, dict):
+            cols[k] = {kk: jsonable(vv) for kk, vv in v.items() if isinstance(vv, np.ndarray) and len(vv) == B}
+        elif isinstance(v, np.ndarray) and v.ndim >= 1 and len(v) == B:
+            cols[k] = jsonable(v)
+    amp_mm = jsonable(res.amplitude_pp_m * 1e3)
+    freq = jsonable(np.asarray(res.frequency_hz, dtype=float))
+    conv = [bool(c) for c in res.converged]
     points = []
     for i in res.done_rows:
-        pt = {"amplitude_pp_mm": float(res.amplitude_pp_m[i] * 1e3), "frequency_hz": float(res.frequency_hz[i]),
-              "converged": bool(res.converged[i])}
-        for k, v in res.diagnostics.items():
-            if v is None:
-                continue
-            if isinstance(v, dict):
-                pt[k] = {kk: vv[i] for kk, vv in v.items() if isinstance(vv, np.ndarray) and len(vv) == len(res.K)}
-            elif isinstance(v, np.ndarray) and v.ndim >= 1 and len(v) == len(res.K):
-                pt[k] = v[i]
+        pt = {"amplitude_pp_mm": amp_mm[i], "frequency_hz": freq[i], "converged": conv[i]}
+        for k, col in cols.items():
+            pt[k] = {kk: vv[i] for kk, vv in col.items()} if isinstance(col, dict) else col[i]
         points.append(pt)
     warn = [{"kind": k, "points": n, "example": m} for k, n, m in res.warning_summary()]
     rec = {
@@ -276,24 +287,31 @@ def write_partial(res: SweepResult, model, out_dir: str | Path, *, fmt: str = "c
 
 
 def write_results(res: SweepResult, model, out_dir: str | Path, *, data=None, plot: bool = True,
-                  extra: dict | None = None, fmt: str = "csv") -> dict[str, Path]:
+                  extra: dict | None = None, fmt: str = "csv", plotter=None) -> dict[str, Path]:
     """Write stiffness.<fmt>, run.json and (optionally) stiffness.png into ``out_dir``.
 
     run.json is written after the table and records its SHA-256, so a reader
     can tell that the two belong together. Partial files of an earlier
-    interrupted run in the folder are removed afterwards.
+    interrupted run in the folder are removed afterwards. ``plotter(res,
+    data=...)`` draws the PNG bytes (default
+    :func:`bushframe.plotting.stiffness_figure_png`; the CLI passes a
+    :class:`~bushframe.plot_worker.PlotWorker`'s).
     """
     out = Path(out_dir)
     table = out / _table_name(fmt, False)
     paths = {fmt: table, "json": out / "run.json"}
+    submit = getattr(plotter, "__self__", None)
+    if plot and hasattr(submit, "submit"):         # a worker draws while the table and record are built
+        submit.submit(res, data=data)
     text = _table_text(res, fmt)
     rec = run_record(res, model, extra)
     rec["outputs"] = {table.name: hashlib.sha256(text.encode("utf-8")).hexdigest()}
     png = None
     if plot:
-        from .plotting import stiffness_figure_png  # noqa: PLC0415 (matplotlib is slow to import)
+        if plotter is None:
+            from .plotting import stiffness_figure_png as plotter  # noqa: PLC0415 (matplotlib is slow to import)
         paths["png"] = out / "stiffness.png"
-        png = stiffness_figure_png(res, data=data)
+        png = plotter(res, data=data)
         rec["outputs"]["stiffness.png"] = hashlib.sha256(png).hexdigest()
     record = json.dumps(rec, indent=1, allow_nan=False) + "\n"
     with signals_deferred():

@@ -271,7 +271,7 @@ def _polish_and_hold(run: FitRun, prob: _Problem, u: np.ndarray, max_nfev: int, 
         u, opt, n = run.polish(prob, u, min(phase, max_nfev - used), xtol, ftol,
                                "refit on all points" if on_all else "fit on all points")
         used, on_all, phase = used + n, True, max_nfev
-        if not freeze:
+        if not freeze or n == 0:   # n == 0: LM found every point it asked for cached (no step left to take)
             break
     return u, opt
 

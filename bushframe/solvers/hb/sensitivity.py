@@ -4,7 +4,8 @@ At a converged row the HB equations ``R(Z, Y; theta) = 0`` hold at its final
 ``(H, M)``; the solution moves with a parameter as ``J dZ/dtheta =
 -dReff/dtheta`` with ``J`` the Newton Jacobian after the elimination of the
 algebraic unknowns and ``Reff`` the state residual after that elimination
-(both from :meth:`_HB.evaluate <bushframe.solvers.hb.residual._Residual.evaluate>`),
+(both from :meth:`_HB.evaluate <bushframe.solvers.hb.residual._Residual.evaluate>`, by the
+instants-last kernel where the network has one, exactly the equations the solve converged),
 and ``dY/dtheta = -(dG0/dtheta + G_z dz + G_d dd)`` with ``G0 = r_y^-1 r``.
 ``dReff/dtheta`` and ``dG0/dtheta`` are central differences of the residual
 in the parameter at fixed ``(Z, Y)`` (the residual is smooth in theta there:
@@ -72,9 +73,7 @@ def hb_sensitivities(asm, prep, freq_hz, amp_pp_m, result, targets, settings: HB
     freq = np.broadcast_to(np.asarray(freq_hz, dtype=float), (B,))
     amp = np.broadcast_to(np.asarray(amp_pp_m, dtype=float), (B,))
     hb = _HB(asm, settings)
-    hb.use_block_plan(prep)
-    lite = _HB(asm, settings.replace(dense_max=0))      # perturbed evaluations: no dense Jacobian
-    lite.tri = hb.tri
+    hb.use_block_plan(prep)     # the solve's own evaluation (the instants-last kernel where it applies)
     groups: dict = {}
     for b in range(B):
         if result.converged[b] and state.Z[b] is not None:
@@ -90,7 +89,7 @@ def hb_sensitivities(asm, prep, freq_hz, amp_pp_m, result, targets, settings: HB
                 idx = np.array(rows_b[a:a + chunk])
                 Z = np.stack([state.Z[b] for b in idx])
                 Y = np.stack([state.Y[b] for b in idx])
-                dK = _group(hb, lite, prep.take(idx), 2 * np.pi * freq[idx], amp[idx], Z, Y, H, targets,
+                dK = _group(hb, prep.take(idx), 2 * np.pi * freq[idx], amp[idx], Z, Y, H, targets,
                             steps[:, idx], central)
                 for p, name in enumerate(targets):
                     out[name][idx] = dK[p]
@@ -107,7 +106,7 @@ def _rows(hb: _HB, prep, omega, amp) -> _Rows:
     return rows
 
 
-def _group(hb: _HB, lite: _HB, prep, omega, amp, Z, Y, H: int, targets: dict, steps, central: bool) -> np.ndarray:
+def _group(hb: _HB, prep, omega, amp, Z, Y, H: int, targets: dict, steps, central: bool) -> np.ndarray:
     """``dK/dtheta`` (P, R) of R rows solved at the same ``(H, M)``."""
     asm, structure = hb.asm, hb.structure
     R, M, P = prep.B, Y.shape[1], len(targets)
@@ -119,9 +118,10 @@ def _group(hb: _HB, lite: _HB, prep, omega, amp, Z, Y, H: int, targets: dict, st
     big = {sg: _rows(hb, stacked_perturbation(asm, prep, targets, steps, sg), np.tile(omega, P), np.tile(amp, P))
            for sg in signs}
     Zt, Yt = np.tile(Z, (P, 1, 1)), np.tile(Y, (P, 1, 1))
-    e_p = lite.evaluate(big[1.0], Zt, Yt, H, jac=True)
+    # the perturbed evaluations eliminate y (Reff, Gt) but form no state Jacobian
+    e_p = hb.evaluate(big[1.0], Zt, Yt, H, jac=True, jacobian=False)
     if central:
-        e_m = lite.evaluate(big[-1.0], Zt, Yt, H, jac=True)
+        e_m = hb.evaluate(big[-1.0], Zt, Yt, H, jac=True, jacobian=False)
     else:
         e_m = {"Reff": np.tile(ev["Reff"], (P, 1, 1)), "Gt": np.tile(ev["Gt"], (1, 1, P)) if structure.m else None}
     den = (2.0 if central else 1.0) * steps.reshape(P * R)                    # (P R,)
@@ -133,8 +133,8 @@ def _group(hb: _HB, lite: _HB, prep, omega, amp, Z, Y, H: int, targets: dict, st
         dY = _unknown_sensitivity(hb, rows, ev["Gt"], dG0, dZ, H, M, P)
     # dK along (dZ, dY, theta): differences of F_T at the instants
     h = steps.reshape(P * R)[:, None, None]
-    f_p = lite.evaluate(big[1.0], Zt + h * dZ, Yt + h * dY, H, jac=False)["FT"]
-    f_m = (lite.evaluate(big[-1.0], Zt - h * dZ, Yt - h * dY, H, jac=False)["FT"] if central
+    f_p = hb.evaluate(big[1.0], Zt + h * dZ, Yt + h * dY, H, jac=False)["FT"]
+    f_m = (hb.evaluate(big[-1.0], Zt - h * dZ, Yt - h * dY, H, jac=False)["FT"] if central
            else np.tile(ev["FT"], (P, 1)))
     dFT = (f_p - f_m) / den[:, None]
     X1 = -0.25j * np.tile(amp, P) * M                    # DFT coefficient of x = (amp/2) sin(w t)
