@@ -15,6 +15,18 @@ from bushframe.study import find_models_dir, run_study
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "data" / "measured_dynamic_stiffness.csv"
 
+#: RMS errors [-] of ``run_study(EXAMPLE, quick=True)`` when these tests were written (0.1, 0.5, 1, 2 mm; the
+#: hb fits of fit11 after main's HB of issue 12). The study's numbers must stay within a factor 1.5 of them.
+QUICK_RMS = {
+    "I": (0.1375, 0.0785, 0.0635, 0.0779),
+    "II": (0.0392, 0.0263, 0.0314, 0.0391),
+    "III": (0.2674, 0.1078, 0.1130, 0.2936),
+    "IV-0": (0.2674, 0.1078, 0.1130, 0.2936),
+    "IV-1": (0.1067, 0.0988, 0.0576, 0.2481),
+    "IV-2": (0.0523, 0.0167, 0.0240, 0.0235),
+}
+RMS_FACTOR = 1.5
+
 @pytest.fixture(scope="module")
 def quick_study(tmp_path_factory):
     """``bushframe study --quick`` through its Python entry point (about 20 s)."""
@@ -45,6 +57,10 @@ def test_study_writes_report_with_tables(quick_study):
     assert all(len(v) == 4 for v in res.rms.values())
     assert set(res.checks) == {"II < I at every amplitude", "IV-1 < III at every amplitude",
                                "IV-2 <= IV-1 at every amplitude"}
+    # ... and each conclusion holds, and the report says so
+    assert all(res.checks.values()), res.checks
+    for name in res.checks:
+        assert f"- {name}: **yes**" in text, name
     # the individual fits with their model files
     for sub in ("I", "II"):
         assert (out / "fits" / sub / "fitted-0.1mm.yaml").is_file()
@@ -55,15 +71,24 @@ def test_study_writes_report_with_tables(quick_study):
 
 def test_study_numbers_are_consistent(quick_study):
     out, res = quick_study
-    # IV-0 with III's parameters reproduces III (equivalent nonlinear spring)
-    for a, v in res.rms["III"].items():
-        assert res.rms["IV-0"][a] == pytest.approx(v, rel=2e-2)
-    # the fitted linear models beat the nonlinear models started from baseline values
-    assert max(res.rms["II"].values()) < 0.2
+    amps = sorted(res.rms["I"])
+    rms = {name: [res.rms[name][a] for a in amps] for name in res.rms}
+    # the paper's conclusions, recomputed from the RMS table (not read from res.checks)
+    assert all(ii < i for ii, i in zip(rms["II"], rms["I"])), (rms["II"], rms["I"])
+    assert all(iv1 < iii for iv1, iii in zip(rms["IV-1"], rms["III"])), (rms["IV-1"], rms["III"])
+    assert all(iv2 <= iv1 * (1 + 1e-9) for iv2, iv1 in zip(rms["IV-2"], rms["IV-1"])), (rms["IV-2"], rms["IV-1"])
+    # the fitted linear models beat the nonlinear III by their real margin: II's worst amplitude is more than
+    # twice better than III's best (0.039 against 0.108 when written)
+    assert 2.0 * max(rms["II"]) < min(rms["III"]), (rms["II"], rms["III"])
+    # IV-0 with III's parameters reproduces III (equivalent nonlinear spring): same solver, same points
+    for a in amps:
+        assert res.rms["IV-0"][a] == pytest.approx(res.rms["III"][a], rel=1e-4), a
     # IV-2 starts at IV-1's solution with one more freedom: the fit does not get worse overall
-    m1 = np.mean(list(res.rms["IV-1"].values()))
-    m2 = np.mean(list(res.rms["IV-2"].values()))
-    assert m2 <= m1 * (1 + 1e-6)
+    assert np.mean(rms["IV-2"]) <= np.mean(rms["IV-1"]) * (1 + 1e-6)
+    # every number within a factor 1.5 of what the study produced when this test was written
+    for name, ref in QUICK_RMS.items():
+        for a, v, r in zip(amps, rms[name], ref):
+            assert r / RMS_FACTOR <= v <= r * RMS_FACTOR, (name, a, v, r)
 
 
 def test_study_cli_errors(tmp_path):
