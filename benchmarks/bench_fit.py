@@ -19,6 +19,13 @@ records the ratio legacy/new of the same session in ``extra_info``:
   2 mm);
 * ``fit_II``: the per-amplitude fit of model II (tf) to the shipped data.
 
+Every case also checks its result against a reference computed in the same
+test (outside the timed part): the Jacobian against central differences of
+the residual at the discretisation the solver sensitivities use; every fit
+against an independent re-solve of its fitted model (the solver contract,
+its default settings) with eq. (13) recomputed here, and against the start
+model's RMS error on the same points (the fit must lower the mean error).
+
 Run::
 
     python -m pytest benchmarks/bench_fit.py --benchmark-enable -q -s
@@ -33,6 +40,7 @@ import pytest
 from bushframe.data import load_measured
 from bushframe.fit import Evaluator, FitOptions, _Problem, _scaling, fit, hb_available, resolve_vary, static_stiffness
 from bushframe.model import load_model
+from bushframe.solvers import get_solver
 
 from conftest import MODEL_DEFS, ROOT
 
@@ -90,7 +98,29 @@ def test_jacobian(benchmark, shared_results, mode):
         return prob.jac(u1)
     J, _ = _timed(benchmark, one, rounds=2)
     assert np.all(np.isfinite(J))
-    _record(benchmark, shared_results, "jacobian", mode, benchmark.stats.stats.min)
+    err = _jacobian_error(J)
+    # sensitivities: the derivative of the same discretisation (1e-4, as tests/test_fit_sensitivity.py);
+    # finite differences of re-solved points carry their step's truncation and the resolution's jumps
+    assert err < (1e-4 if mode == "new" else 5e-2), err
+    _record(benchmark, shared_results, "jacobian", mode, benchmark.stats.stats.min, max_column_error=err)
+
+
+def _jacobian_error(J: np.ndarray, h: float = 1e-5) -> float:
+    """Largest column error of ``J`` relative to the column's scale, against central differences of the
+    residual at the fixed discretisation of the sensitivity problem (the reference, not timed)."""
+    prob, u0 = iv1_problem("new")
+    prob.fun(u0)                                      # the same path as the timed Jacobian: its discretisation
+    u1 = u0 + 0.01
+    prob.fun(u1)
+    worst = 0.0
+    for j in range(len(u1)):
+        up, um = u1.copy(), u1.copy()
+        up[j] += h
+        um[j] -= h
+        fd = (prob.fun(up) - prob.fun(um)) / (2 * h)
+        scale = max(np.max(np.abs(fd)), 1e-12)
+        worst = max(worst, float(np.max(np.abs(J[:, j] - fd)) / scale))
+    return worst
 
 
 def _fit_case(case: str, mode: str):
@@ -113,7 +143,47 @@ def test_fit(benchmark, shared_results, case, mode):
     benchmark.group = case
     res, _ = _timed(benchmark, _fit_case(case, mode), rounds=1 if case.startswith("fit_IV-1") else 3)
     rms = {f"{a * 1e3:g}mm": v for a, v in res.rms.items()}
-    _record(benchmark, shared_results, case, mode, benchmark.stats.stats.min, rms=rms, cost=getattr(res, "cost", None))
+    fitted, start = _reference_rms(res)
+    for a, v in res.rms.items():          # the reported RMS is that of the fitted model, re-solved
+        assert v == pytest.approx(fitted[a], rel=5e-3, abs=2e-4), (a, v, fitted[a])
+    assert np.mean(list(fitted.values())) < np.mean(list(start.values())), (fitted, start)
+    target = {}
+    if case == "fit_IV-1" and mode == "new":
+        # issue 11: k_r physical (the fitter before it ended at 14.7 N/m on its bound) ...
+        k_r = res.parameters["k_r"]
+        assert k_r.value > 1e5 and not k_r.at_bound, k_r
+        # ... and the RMS of that fitter (9.68 / 10.22 / 5.50 / 24.91 %, k_r unphysical): recorded, not asserted
+        # (with the static datum the fit ends about 0.5 points above it at 0.1 and 2 mm; see the report)
+        target = {f"{a * 1e3:g}mm": fitted[a] / before
+                  for a, before in {1e-4: 0.0968, 5e-4: 0.1022, 1e-3: 0.0550, 2e-3: 0.2491}.items()}
+        print(f"\nfit_IV-1 RMS / issue-11 baseline per amplitude: {target}")
+    _record(benchmark, shared_results, case, mode, benchmark.stats.stats.min, rms=rms, cost=getattr(res, "cost", None),
+            rms_resolved={f"{a * 1e3:g}mm": v for a, v in fitted.items()},
+            rms_start={f"{a * 1e3:g}mm": v for a, v in start.items()}, rms_over_issue_baseline=target)
+
+
+def _model_rms(model, amps, freqs, K_meas, K0: float, method: str) -> dict:
+    """Eq. (13) per amplitude of ``model`` solved at the points by the solver contract (default settings)."""
+    asm = model.assembly()
+    prep = asm.prepare(model.parameters.evaluate(amps), amps.size)
+    res = get_solver(method)().solve(asm, prep, freqs, amps)
+    assert res.converged.all(), res.message
+    out = {}
+    for a in np.unique(amps):
+        sel = amps == a
+        out[float(a)] = float(np.sqrt(np.mean(np.abs(res.K[sel] - K_meas[sel]) ** 2)) / K0)
+    return out
+
+
+def _reference_rms(res):
+    """(fitted, start) RMS per amplitude, recomputed outside the fitter (not timed)."""
+    fits = res.results if hasattr(res, "results") else {None: res}
+    fitted, start = {}, {}
+    for r in fits.values():
+        amps, freqs, K = np.asarray(r.amplitude_m), np.asarray(r.frequency_hz), np.asarray(r.K_meas)
+        fitted.update(_model_rms(r.model, amps, freqs, K, r.K0, r.method))
+        start.update(_model_rms(r.start_model, amps, freqs, K, r.K0, r.method))
+    return fitted, start
 
 
 def hb_jacobian_problem(warm: bool, keys=("k_r", "eta_c", "mu_c", "xi_R")):
