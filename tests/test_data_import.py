@@ -22,7 +22,7 @@ from bushframe.model import load_model
 
 from conftest import DATA_CSV, MODEL_DEFS
 
-openpyxl = pytest.importorskip("openpyxl")
+import openpyxl  # a declared dependency: its absence is a broken install, not a skip
 
 REFERENCE = load_measured(DATA_CSV)
 PREAMBLE = [["Test rig: MTS 831 elastomer, bench 2"], ["Specimen: hydraulic bushing HB-7", "2026-11-02"]]

@@ -46,20 +46,24 @@ def default_method(model: Model) -> str:
     return "hb" if hb_available() else "rk4gl"
 
 
-def default_settings(model: Model, method: str):
+def default_settings(model: Model, method: str, sensitivities: bool = False):
     """Solver settings for fitting with ``method``.
 
     rk4gl: ``N_h = 64`` points per period (|K| within about 0.1 % of
     ``N_h = 512`` for the paper's models up to 50 Hz) and a steady-state
     tolerance of 1e-5, so that finite differences are not swamped by the
-    transient residue. hb: ``k_tol = 1e-4`` (K resolved to 1e-4 between
-    harmonic counts; the finite-difference steps are chosen accordingly).
+    transient residue. hb: ``k_tol = 1e-4`` for finite-difference Jacobians
+    (K resolved to 1e-4 between harmonic counts; the steps are chosen
+    accordingly); with the solver's sensitivities (``sensitivities=True``,
+    exact derivatives of the discretisation they are evaluated at) the
+    solver's own default ``k_tol = 1e-3``, K to about 5e-4, ten times below
+    the 0.5 % noise of the shipped data, as ``bushframe run`` computes it.
     Any other solver: its settings from the model file.
     """
     cls = get_solver(method)
     opts = model.solver_options
     if method == "hb":
-        return cls.Settings(k_tol=1e-4)
+        return cls.Settings(k_tol=1e-3 if sensitivities else 1e-4)
     if method == "rk4gl":
         return cls.Settings(points_per_period=64, max_periods=max(int(opts.get("max_periods", 400)), 400),
                             tolerance=1e-5, history=opts.get("history"))
@@ -83,6 +87,9 @@ class EvalBatch:
         hb only: per set, the final harmonic-balance state of each of the
         ``n`` points (``None`` entries where not evaluated or not converged),
         the warm start of :meth:`Evaluator.evaluate` for nearby sets.
+    dK : dict of str to complex ndarray (P, n), optional
+        With ``sensitivities=``: ``dK/dtheta`` [N/m per SI unit] of every
+        requested parameter name (0 where not ``ok``).
     """
 
     K: np.ndarray
@@ -90,6 +97,7 @@ class EvalBatch:
     reason: np.ndarray
     min_pressure: np.ndarray
     state: list | None = None
+    dK: dict | None = None
 
 
 class Evaluator:
@@ -131,6 +139,7 @@ class Evaluator:
 
     @property
     def n(self) -> int:
+        """Number of points."""
         return self.amp.size
 
     def values_for(self, overrides: dict[str, float]) -> dict[str, np.ndarray]:
@@ -150,7 +159,18 @@ class Evaluator:
             vals[name] = p.evaluate(self.amp)
         return vals
 
-    def evaluate(self, sets: list[dict[str, float]], rows: list | None = None, start=None) -> EvalBatch:
+    def sensitivity_targets(self, names) -> dict[str, dict[int, str]]:
+        """The solver's sensitivity request for model parameters ``names``: name -> {element: its parameter}."""
+        return {n: {i: k for i, el in enumerate(self.asm.network.elements) for k, b in el.bindings.items()
+                    if b == n} for n in names}
+
+    @property
+    def has_sensitivities(self) -> bool:
+        """Whether the solver computes ``dK/dtheta`` itself (:attr:`Capability.SENSITIVITIES`)."""
+        return self.solver.supports(Capability.SENSITIVITIES)
+
+    def evaluate(self, sets: list[dict[str, float]], rows: list | None = None, start=None,
+                 sensitivities: dict | None = None, refine: bool = False) -> EvalBatch:
         """Evaluate parameter sets (entry key -> SI value) in ONE batched solver call.
 
         Parameters
@@ -167,6 +187,13 @@ class Evaluator:
             instants, without refinement (``warm_refine=False``); points
             without a state, and those whose warm Newton iteration fails, are
             solved cold with full refinement.
+        sensitivities : dict, optional
+            The solver's sensitivity request (:meth:`sensitivity_targets`);
+            the batch then carries ``dK`` (solvers with
+            :attr:`~bushframe.solvers.Capability.SENSITIVITIES`).
+        refine : bool
+            With ``start``: continue the refinement ladder from the given
+            states (the solver's own settings) instead of stopping there.
         """
         P, n = len(sets), self.n
         K = np.zeros((P, n), dtype=complex)
@@ -206,13 +233,19 @@ class Evaluator:
             freq = np.concatenate([self.freq[idx[i]] for i in good])
             self._batch_state = None
             rows_start = None if start is None else start.take(np.concatenate([idx[i] for i in good]))
-            res = self._solve(prep, amp, freq, start=rows_start)
+            res = self._solve(prep, amp, freq, start=rows_start, sensitivities=sensitivities, refine=refine)
             Kf, okf, rf = res.K, res.converged, res.message
             pf = res.diagnostics.get("min_pressure_pa", np.full(len(res), np.nan))
             bstate, self._batch_state = self._batch_state, None
+            sens = res.sensitivities or {}
+            if sensitivities:
+                dK = {k: np.zeros((P, n), dtype=complex) for k in sensitivities}
             off = 0
             for i in good:
                 m = idx[i].size
+                for k in sensitivities or ():
+                    v = np.asarray(sens.get(k, np.full(len(res), np.nan)))[off:off + m]
+                    dK[k][i, idx[i]] = np.where(okf[off:off + m] & np.isfinite(v), v, 0.0)
                 K[i, idx[i]] = Kf[off:off + m]
                 ok[i, idx[i]] = okf[off:off + m]
                 reason[i, idx[i]] = rf[off:off + m]
@@ -227,13 +260,16 @@ class Evaluator:
                 state = [type(hb_start)(hb_start.Z, hb_start.Y) for hb_start in state]
         self.n_sets += P
         K[~ok] = 0.0
-        return EvalBatch(K, ok, reason, pmin, state)
+        if sensitivities and not good:
+            dK = {k: np.zeros((P, n), dtype=complex) for k in sensitivities}
+        return EvalBatch(K, ok, reason, pmin, state, dK if sensitivities else None)
 
     def _prepare(self, vals: list[dict], idx: list[np.ndarray]):
         stacked = {k: np.concatenate([v[k][i] for v, i in zip(vals, idx)]) for k in vals[0]}
         return self.asm.prepare(stacked, int(sum(i.size for i in idx)))
 
-    def _solve(self, prep, amp: np.ndarray, freq: np.ndarray, start=None) -> SteadyState:
+    def _solve(self, prep, amp: np.ndarray, freq: np.ndarray, start=None, sensitivities=None,
+               refine: bool = False) -> SteadyState:
         """The :class:`SteadyState` of every row of one batch (rows: set x point), through the solver contract.
 
         ``start`` (a warm-start state aligned with the rows) warm-starts the
@@ -244,10 +280,12 @@ class Evaluator:
         B = amp.size
         t0 = time.perf_counter()
         try:
+            sens = sensitivities if sensitivities and self.has_sensitivities else None
             if start is None:
-                res = self.solver.solve(self.asm, prep, freq, amp)
+                res = self.solver.solve(self.asm, prep, freq, amp, sensitivities=sens)
             else:
-                res = self.warm_solver.solve(self.asm, prep, freq, amp, start=start)
+                solver = self.solver if refine else self.warm_solver
+                res = solver.solve(self.asm, prep, freq, amp, start=start, sensitivities=sens)
         except NetworkError as exc:   # e.g. no consistent rest state for some set
             res = SteadyState(self.method, np.full(B, np.nan + 0j), np.zeros(B, dtype=bool),
                               np.full(B, int(Reason.INADMISSIBLE)), [_first_line(exc)] * B)
