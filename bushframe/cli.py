@@ -309,18 +309,23 @@ def validate(
     model_file: Path = typer.Argument(..., help="model file (YAML), or the name of a shipped model (IV-1)"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing; only the exit code tells"),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="also list the parameters and elements"),
+    resolved: bool = typer.Option(False, "--resolved",
+                                  help="print the model written out in full as YAML (a variant's extends: chain "
+                                       "applied) on stdout, after checking it; the summary goes to stderr"),
 ):
     """Check a model file: schema, units, parameter ranges, network assembly.
 
     Exits with 0 when the model is valid, 2 with one located message
     (file:line:column, the offending value and what is allowed) when not,
-    4 when it uses an element plugin that fails to load.
+    4 when it uses an element plugin that fails to load. A variant (a file
+    with extends:) is checked as the model it resolves to.
 
     \b
     Examples:
       bushframe validate model_defs/IV-1.yaml
       bushframe validate IV-2                (a shipped model)
       bushframe validate my_bushing.yaml --verbose
+      bushframe validate examples/variants/IV-2-linear-track.yaml --resolved > full.yaml
     """
     import numpy as np  # noqa: PLC0415
 
@@ -356,18 +361,26 @@ def validate(
     if not quiet:
         for note in notes:
             err.print(f"[yellow]warning:[/] {escape(note)}", markup=True)
+    if resolved:
+        from .extends import resolve_model_file, resolved_model_text  # noqa: PLC0415
+
+        with guard(verbose):
+            text = resolved_model_text(resolve_model_file(model_file))
+        sys.stdout.write(text)
+        sys.stdout.flush()
     if quiet:
         return
-    out.print(f"{model_file}: model {m.name} is valid; states {', '.join(asm.layout.state_names) or '(none)'}; "
+    say = err if resolved else out  # stdout holds only the YAML with --resolved
+    say.print(f"{model_file}: model {m.name} is valid; states {', '.join(asm.layout.state_names) or '(none)'}; "
               f"{'linear' if m.is_linear() else 'nonlinear'}, default method {m.default_method()}")
     if verbose:
         for name, p in m.parameters.items():
             val = (", ".join(f"{a * 1e3:g} mm: {v:g}" for a, v in zip(p.table_amplitudes, p.table_values))
                    if p.is_table else f"{p.value:g}")
-            out.print(f"  parameter {name} = {val} [SI]" + (" (vary)" if p.vary else ""))
+            say.print(f"  parameter {name} = {val} [SI]" + (" (vary)" if p.vary else ""))
         for el in m.network.elements:
             ports = ", ".join(f"{g}: {a}-{b}" for g, (a, b) in el.ports.items())
-            out.print(f"  element {el.name} ({el.type_name}) {ports}")
+            say.print(f"  element {el.name} ({el.type_name}) {ports}")
 
 
 @app.command(epilog=EXIT_CODES_HELP)

@@ -39,8 +39,9 @@ from .registry import registry
 from .units import parse_quantity, parse_unit
 from .yamlio import Locator, did_you_mean, load_yaml
 
-__all__ = ["FORMAT_VERSION", "ModelFile", "ParameterModel", "SolverModel", "load_network",
-           "network_from_data", "check_parameter_bounds"]
+__all__ = ["FORMAT_VERSION", "ModelFile", "ParameterModel", "SolverModel", "ExcitationModel", "PatchFile",
+           "NetworkPatch", "ParametersPatch", "load_network", "network_from_data", "check_parameter_bounds",
+           "units_compatible"]
 
 #: The model-file format version this bushframe reads.
 FORMAT_VERSION = 1
@@ -101,6 +102,58 @@ class ModelFile(BaseModel):
     solver: SolverModel = Field(default_factory=SolverModel)
 
 
+class NetworkPatch(BaseModel):
+    """``network:`` of a variant: what changes in the base's network (applied as remove, replace, add)."""
+
+    model_config = ConfigDict(extra="forbid")
+    remove: list[str] = Field(default_factory=list, description="names of base elements to drop")
+    replace: list[dict[str, Any]] = Field(
+        default_factory=list, description="complete element definitions, each taking the place (and the position) "
+                                          "of the base element of its name")
+    add: list[dict[str, Any]] = Field(
+        default_factory=list, description="new elements, each written as in a full file, appended in this order; "
+                                          "their names must not be in the network left after remove")
+
+
+class ParametersPatch(BaseModel):
+    """``parameters:`` of a variant: what changes in the base's parameters (applied as remove, change, add)."""
+
+    model_config = ConfigDict(extra="forbid")
+    remove: list[str] = Field(default_factory=list,
+                              description="names of base parameters to drop (no element may still use them)")
+    change: dict[str, Quantity | dict[str, Any]] = Field(
+        default_factory=dict, description="base parameters to change: a mapping sets only the keys it gives (value, "
+                                          "unit, min, max, vary, description, by_amplitude) and keeps the base's "
+                                          "others; a number or quantity string sets the value")
+    add: dict[str, Quantity | dict[str, Any]] = Field(
+        default_factory=dict, description="new parameters, each written as in a full file; their names must not be "
+                                          "parameters of the base (unless removed)")
+
+
+class PatchFile(BaseModel):
+    """Top level of a variant: a model file with ``extends:``, a base model plus a patch.
+
+    Keys that are not given are the base's (``description`` excepted);
+    ``solver:`` is merged key by key.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+    bushframe: Literal[1] = Field(..., description="model-file format version")
+    name: str = Field(..., min_length=1, description="the variant's own name (not the base's)")
+    extends: str = Field(..., min_length=1, description="the base: a model file (path relative to this file) or a "
+                                                       "shipped model's name (IV-2); a base may itself extend one")
+    description: str = Field("", description="free text (not inherited: describe the variant)")
+    pressure_datum: Literal["absolute", "gauge"] | None = Field(None, description="replaces the base's")
+    vapour_pressure: Quantity | None = Field(None, description="replaces the base's")
+    parameters: ParametersPatch = Field(default_factory=ParametersPatch,
+                                        description="parameters to add, change or remove")
+    network: NetworkPatch = Field(default_factory=NetworkPatch, description="elements to add, replace or remove")
+    excitation: ExcitationModel | None = Field(None, description="replaces the base's")
+    solver: dict[str, Any] | None = Field(
+        None, description="solver keys to change, merged key by key into the base's (a solver's settings mapping "
+                          "too)")
+
+
 _ELEMENT_KEYS = ("name", "type", "description")
 
 
@@ -126,7 +179,7 @@ def _pydantic_error(exc: ValidationError, loc: Locator) -> InputError:
 
 def _allowed_keys(path: tuple) -> list[str]:
     if path == ():
-        return list(ModelFile.model_fields)
+        return list(ModelFile.model_fields) + ["extends"]
     if path[0] == "solver":
         return list(SolverModel.model_fields)
     if path[0] == "excitation":
@@ -160,7 +213,7 @@ def units_compatible(given: str, needed: str) -> bool:
 
 def _qty(value, unit, loc: Locator, path: tuple, expected: str | None = None) -> float:
     """A number (in ``unit`` if given, else SI) or a 'number unit' string, in SI."""
-    line, col = loc.where(path)
+    file, line, col = loc.place(path)
     if isinstance(value, bool):
         raise loc.error(path, f"expected a number, got {value!r}")
     if isinstance(value, (int, float)):
@@ -168,9 +221,9 @@ def _qty(value, unit, loc: Locator, path: tuple, expected: str | None = None) ->
         if not np.isfinite(v):
             raise loc.error(path, f"value {value!r} is not finite", "give a finite number")
         if unit:
-            return parse_quantity(f"{v!r} {unit}", expected=expected, file=loc.file, line=line, column=col)
+            return parse_quantity(f"{v!r} {unit}", expected=expected, file=file, line=line, column=col)
         return v
-    return parse_quantity(str(value), expected=expected, file=loc.file, line=line, column=col)
+    return parse_quantity(str(value), expected=expected, file=file, line=line, column=col)
 
 
 def _parameters(raw: dict, loc: Locator) -> tuple[Parameters, dict[str, str | None]]:
@@ -341,8 +394,8 @@ def _solver_options(solver: SolverModel, loc: Locator) -> dict:
     Per-solver mappings are validated by that solver's settings type, so an
     unknown or out-of-range setting is an error at its line.
     """
-    from .registry import solvers  # noqa: PLC0415
-    from .solvers import available  # noqa: PLC0415
+    from .registry import solvers
+    from .solvers import available
 
     known = available()
     opts = solver.model_dump()
@@ -364,7 +417,7 @@ def _solver_options(solver: SolverModel, loc: Locator) -> dict:
             cls = solvers.get(key)
         except PluginError as exc:
             raise PluginError(str(loc.error(("solver", key), str(exc)))) from None
-        cls.Settings.from_mapping(value, origin=loc.file,
+        cls.Settings.from_mapping(value, origin=loc.place(("solver", key))[0],
                                   locate=lambda k, msg, hint, key=key: loc.error(("solver", key) + ((k,) if k else ()),
                                                                                  msg, hint))
     return opts
@@ -412,13 +465,14 @@ def check_parameter_bounds(net: Network, origin: str | None = None) -> None:
 
 
 def load_network(path: str | Path, *, text: str | None = None) -> tuple[Network, str]:
-    """Read and validate a model file.
+    """Read and validate a model file (a variant with ``extends:`` is resolved first).
 
     Returns
     -------
     network : Network
     sha256 : str
-        Hash of the file's bytes (for run records).
+        Hash of the file's bytes (for run records); for a variant, of the
+        hashes of the variant and of every base it extends.
     """
     path = Path(path)
     if text is None:
@@ -433,4 +487,9 @@ def load_network(path: str | Path, *, text: str | None = None) -> tuple[Network,
             raise InputError("model file is not UTF-8 text", file=str(path)) from None
     digest = hashlib.sha256(text.encode("utf-8")).hexdigest()
     data, loc = load_yaml(str(path), text=text)
+    if "extends" in data:  # a variant: a base model plus a patch (bushframe.extends)
+        from .extends import resolve_model_file
+
+        resolved = resolve_model_file(path, text=text, loaded=(data, loc))
+        return network_from_data(resolved.data, resolved.locator), resolved.sha256
     return network_from_data(data, loc), digest

@@ -19,12 +19,13 @@ import os
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import yaml
 
 from .errors import InputError
 
-__all__ = ["MAX_YAML_BYTES", "Locator", "load_yaml", "read_text", "did_you_mean"]
+__all__ = ["MAX_YAML_BYTES", "Locator", "MergedLocator", "did_you_mean", "load_yaml", "read_text", "reads_as_string"]
 
 MAX_YAML_BYTES = 5 * 1024 * 1024
 """Largest YAML input accepted [bytes] (5 MB)."""
@@ -84,6 +85,11 @@ class Locator:
             if path[:n] in self.values:
                 return self.values[path[:n]]
         return None
+
+    def place(self, path: Iterable = ()) -> tuple[str, int | None, int | None]:
+        """(file, line, column) of the value at ``path`` (as :meth:`where`; line and column None if unknown)."""
+        pos = self.where(path)
+        return (self.file,) + (pos if pos else (None, None))
 
     def key_position(self, path: Iterable) -> tuple[int, int] | None:
         """(line, column) of the mapping key ending ``path`` (else as :meth:`where`)."""
@@ -268,6 +274,15 @@ def load_yaml(source: str | os.PathLike, *, text: str | None = None) -> tuple[ob
     return data, Locator(name, builder.values, builder.keys)
 
 
+def reads_as_string(text: str) -> bool:
+    """Whether the plain (unquoted) scalar ``text`` loads as a string with :func:`load_yaml`.
+
+    A writer of YAML must quote a string for which this is False (``1e3``,
+    ``0o17``, ``true``), or it would be read back as a number or boolean.
+    """
+    return _SafeLoader.resolve(_SafeLoader, yaml.ScalarNode, text, (True, False)) == _TAG + "str"
+
+
 def did_you_mean(word: object, candidates: Iterable) -> str | None:
     """The candidate closest to ``word`` (case-insensitive match first), or None.
 
@@ -280,3 +295,58 @@ def did_you_mean(word: object, candidates: Iterable) -> str | None:
             return name
     close = difflib.get_close_matches(word, names, n=1, cutoff=0.6)
     return close[0] if close else None
+
+
+class MergedLocator:
+    """Positions in a merged model mapping, each in the file it came from.
+
+    It has the interface of :class:`~bushframe.yamlio.Locator` (``file``,
+    ``where``, ``place``, ``key_position``, ``error``). ``mounts`` maps a path
+    of the merged mapping to ``(locator, path in that locator's file)``; a
+    path is placed through its longest mounted prefix.
+
+    Parameters
+    ----------
+    file : str
+        The variant's file (display name): the model's ``source``.
+    mounts : dict
+        Merged path prefix -> (Locator or MergedLocator, path there). ``()`` must be mounted.
+    """
+
+    def __init__(self, file: str, mounts: dict[tuple, tuple[Any, tuple]]):
+        self.file = file
+        self.mounts = mounts
+
+    def _target(self, path: Iterable) -> tuple[Any, tuple]:
+        path = tuple(path)
+        for n in range(len(path), -1, -1):
+            hit = self.mounts.get(path[:n])
+            if hit is not None:
+                return hit[0], hit[1] + path[n:]
+        raise KeyError(path)  # pragma: no cover - () is always mounted
+
+    def place(self, path: Iterable = ()) -> tuple[str, int | None, int | None]:
+        """(file, line, column) of the value at ``path``."""
+        loc, sub = self._target(path)
+        return loc.place(sub)
+
+    def where(self, path: Iterable = ()) -> tuple[int, int] | None:
+        """(line, column) of the value at ``path`` in the file :meth:`place` names."""
+        _, line, col = self.place(path)
+        return None if line is None else (line, col)
+
+    def key_position(self, path: Iterable) -> tuple[int, int] | None:
+        """(line, column) of the key ending ``path`` in its file."""
+        loc, sub = self._target(path)
+        return loc.key_position(sub)
+
+    def error(self, path: Iterable, message: str, hint: str | None = None, *,
+              at_key: bool = False) -> InputError:
+        """An :class:`InputError` placed in the file ``path`` came from (a base's line says so in the hint)."""
+        loc, sub = self._target(path)
+        exc = loc.error(sub, message, hint, at_key=at_key)
+        if exc.file != self.file and "extends" not in (exc.hint or ""):
+            note = f"this is in a base model of {self.file} (extends:)"
+            exc = InputError(exc.message, file=exc.file, line=exc.line, column=exc.column,
+                             hint=f"{exc.hint}; {note}" if exc.hint else note)
+        return exc

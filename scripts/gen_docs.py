@@ -349,8 +349,56 @@ def render_model_file() -> str:
             _field_table(_schema.SolverModel), "\n",
             "`method: auto` picks the transfer function (`tf`) when every element is linear and RK4 time "
             "marching with Grünwald-Letnikov derivatives (`rk4gl`) otherwise; `hb` is harmonic balance. "
-            "See the [theory](../theory.md) for what each computes.\n"]
+            "See the [theory](../theory.md) for what each computes.\n\n"]
+    out += _variants_section()
     return "".join(out)
+
+
+def _variants_section() -> list[str]:
+    """The ``extends:`` part of the model-file reference (from bushframe/schema.py's patch models)."""
+    example = (ROOT / "examples" / "variants" / "IV-2-linear-track.yaml").read_text(encoding="utf-8")
+    return [
+        "## Variants: extends\n\n",
+        "A model file with an `extends:` key is a **variant**: a base model plus a patch, so the file says "
+        "only what differs. The base is a model file, as a path relative to the variant's folder "
+        "(`extends: ../IV-2.yaml`; `.yaml` may be left off), or the name of a shipped model "
+        "(`extends: IV-2` or `IV-2.yaml`, found as `bushframe models` lists them, when no file of that name "
+        "is next to the variant). A base may itself be a variant (a chain, at most 32 files; a cycle is an "
+        "error). The variant is then read exactly as the model written out in full: "
+        "`bushframe validate VARIANT --resolved` prints that full model as YAML (stdout), and every "
+        "command (`run`, `fit`, `compare`, studies) accepts a variant wherever it accepts a model file.\n\n",
+        "`examples/variants/IV-2-linear-track.yaml`:\n\n",
+        "```yaml\n", example, "```\n\n",
+        "Keys of a variant (a key not given is the base's; `description` is not inherited):\n\n",
+        _field_table(_schema.PatchFile), "\n",
+        "### network (patch)\n\n",
+        "Applied in this order: `remove`, then `replace` (in place: the new element takes the base "
+        "element's position), then `add` (appended in the order given). Elements are written exactly as in "
+        "a full file.\n\n",
+        _field_table(_schema.NetworkPatch), "\n",
+        "### parameters (patch)\n\n",
+        "Applied in this order: `remove`, `change`, `add`. A `change` mapping sets only the keys it gives "
+        "and keeps the base's others (`change: {xi_R: {value: 1.5}}` keeps the unit, bounds and `vary` flag; "
+        "`change: {mu_c: 6 N}` sets the value); giving `value` drops the base's `by_amplitude` table and "
+        "the other way round. A bare number is refused when the base gives the parameter a non-SI unit "
+        "(is it SI or that unit?), and so is a new `unit` that would reinterpret the base's bare numbers.\n\n",
+        _field_table(_schema.ParametersPatch), "\n",
+        "### Errors\n\n",
+        "Each is an input error (exit code 2) naming the file and the line of the offending entry, with the "
+        "fix:\n\n",
+        "- an element or parameter to `remove`, `replace` or `change` that the base does not have (with the "
+        "closest name and the base's names);\n",
+        "- a name that is duplicated: added twice, added although the base has it (use `replace`/`change`), "
+        "removed and replaced;\n",
+        "- a removed parameter that an element still uses, or a base parameter that no element uses after "
+        "the patch (remove it too: a parameter no element uses cannot be fitted);\n",
+        "- a missing base, a base that is not a model file, a cycle of `extends:` (the message lists the "
+        "chain), a variant with the name of its base;\n",
+        "- a full-file `parameters:` mapping or `network:` list in a variant (it takes a patch).\n\n",
+        "An error in the merged model is placed in the file the value came from: an added element's bad "
+        "key at the variant's line, an inherited element's at the base's line (the hint says it is in a base "
+        "of the variant).\n",
+    ]
 
 
 # ---------------------------------------------------------------------------

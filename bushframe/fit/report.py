@@ -1,6 +1,7 @@
 """Outputs of a fit: the fitted model file, the figure, and ``write_fit``."""
 from __future__ import annotations
 
+import copy
 import json
 import time
 from dataclasses import replace
@@ -64,6 +65,10 @@ def fitted_model_text(model: Model, note: str = "") -> str:
     path = Path(model.path)
     if model.path != "<python>" and path.is_file():
         data, _ = load_yaml(str(path))
+        if isinstance(data, dict) and "extends" in data:  # a variant: the fitted model is written out in full
+            from ..extends import resolve_model_file  # noqa: PLC0415
+
+            data = copy.deepcopy(resolve_model_file(path).data)
     else:
         data = _network_to_data(model)
     raw_pars = data.setdefault("parameters", {})
