@@ -430,7 +430,7 @@ def _register_extensions() -> None:
     """Commands that live in their own modules (fit, study) add themselves here."""
     import importlib  # noqa: PLC0415
 
-    for mod in ("bushframe.cli_fit", "bushframe.cli_sweep"):
+    for mod in ("bushframe.cli_fit", "bushframe.cli_sweep", "bushframe.cli_compare"):
         try:
             module = importlib.import_module(mod)
         except ModuleNotFoundError as exc:
