@@ -204,3 +204,19 @@ def test_cli_compare_in_two_processes(tmp_path):
     assert json.loads((tmp_path / "cli" / "comparison.json").read_text())["backend"] == {"backend": "processes",
                                                                                            "jobs": 2}
     assert "gen" in res.output and "cv RMS" in res.output
+
+
+@pytest.mark.slow
+def test_cli_compare_on_a_local_dask_cluster(tmp_path):
+    """--scheduler local: the candidates run on Dask workers and rank as in this process."""
+    pytest.importorskip("distributed")
+    paths, data = _make_case(tmp_path)
+    res = CliRunner().invoke(app, ["compare", *paths, "--data", str(data), "--out", str(tmp_path / "dask"),
+                                   "--jobs", "2", "--scheduler", "local", "--no-plot"])
+    assert res.exit_code == 0, res.output
+    rec = json.loads((tmp_path / "dask" / "comparison.json").read_text())
+    assert rec["backend"]["backend"] == "dask" and rec["backend"]["workers"] == 2
+    serial = compare(paths, load_measured(data), tmp_path / "serial", plot=False)
+    assert [r["model"] for r in rec["ranking"]] == [r.model for r in serial.ranking]
+    for row, r in zip(rec["ranking"], serial.ranking):
+        assert row["cv_rms_percent"] == pytest.approx(100 * r.cv_rms_mean, abs=1e-4)
