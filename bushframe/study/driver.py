@@ -10,7 +10,7 @@ from ..model import load_model
 from ..output import atomic_write
 from ..solvers.rk4gl import RK4GLSettings
 from . import figures
-from .fits import check_iv0, fit_jointly, fit_linear_models, iv1_start, iv2_start, thin
+from .fits import check_iv0, fit_jointly, fit_linear_models, iv1_starts, iv2_start, thin
 from .options import MODEL_NAMES, StudyOptions, StudyResult, StudyRun, find_models_dir
 from .report import report_text, rms_checks
 
@@ -47,7 +47,7 @@ def run_study(data, out_dir, *, quick: bool = False, method: str | None = None, 
     checks = rms_checks(run.rms)
     report = run.out / "report.md"
     atomic_write(report, report_text(run, checks, elapsed))
-    return StudyResult(report, elapsed, run.rms, checks, run.fits, run.timings, run.figures, run.method)
+    return StudyResult(report, elapsed, run.rms, checks, run.fits, run.timings, run.figures, run.method, run.cv)
 
 
 def _prepare(data, out_dir, quick, method, models_dir, options, log) -> StudyRun:
@@ -68,7 +68,7 @@ def _prepare(data, out_dir, quick, method, models_dir, options, log) -> StudyRun
     if nl_method == "rk4gl":
         settings = RK4GLSettings(points_per_period=opts.points_per_period, tolerance=opts.tolerance, max_periods=400)
     else:
-        settings = default_settings(models["IV-1"], nl_method)
+        settings = default_settings(models["IV-1"], nl_method, opts.fit_options.jacobian != "fd")
     return StudyRun(out=out, opts=opts, quick=quick, measured=measured, data=used, models_dir=mdir, models=models,
                     method=nl_method, settings=settings, log=log)
 
@@ -105,12 +105,12 @@ def _nonlinear_models(run: StudyRun) -> None:
                                                ("model IV-0", "--", "tab:orange",
                                                 figures.curve_from_points(run.data, K_iv0))],
                          "models III and IV-0 (III's fitted parameters)")
-    fit_jointly(run, "IV-1", iv1_start(run))
+    fit_jointly(run, "IV-1", run.models["IV-1"], iv1_starts(run))
     figures.save_spectra(run, 13, "III_IV-1", [("model III [1]", "-", "tab:blue", curves_iii),
                                                ("model IV-1", "--", "tab:green",
                                                 figures.curve_from_fit(run.fits["IV-1"]))],
                          "models III and IV-1 (fitted jointly)")
-    fit_jointly(run, "IV-2", iv2_start(run))
+    fit_jointly(run, "IV-2", iv2_start(run), start="file")
     figures.save_spectra(run, 15, "III_IV-2", [("model III [1]", "-", "tab:blue", curves_iii),
                                                ("model IV-2", "--", "tab:purple",
                                                 figures.curve_from_fit(run.fits["IV-2"]))],
