@@ -142,6 +142,9 @@ def test_outputs_of_a_comparison(case):
         assert m.name == r.model
         rec = json.loads((out / r.model / "fit.json").read_text())
         assert rec["comparison"]["mean_prediction_rms"] == pytest.approx(r.cv_rms_mean)
+        assert rec["cross_validation"]["prediction_rms"] == rec["comparison"]["prediction_rms"]
+        assert (out / r.model / "cv.png").stat().st_size > 0
+    assert {r.cv_implementation for r in cmp.ranking} == {"bushframe.fit.crossval"}
     for name in ("ranking.png", "predictions.png", "report.md", "comparison.json"):
         assert (out / name).stat().st_size > 0
     assert "| 1 | gen |" in (out / "report.md").read_text()

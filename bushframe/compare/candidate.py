@@ -3,7 +3,8 @@
 :func:`evaluate_candidate` runs in a worker process (or in this one): it
 loads the model file, fits it to the data with the fitter's defaults,
 cross-validates it across amplitudes (:mod:`bushframe.compare.folds`),
-writes ``<out>/<model name>/`` (``fitted.yaml``, ``fit.json``, ``fit.png``)
+writes ``<out>/<model name>/`` (``fitted.yaml``, ``fit.json`` with the cross-validation,
+``fit.png``, ``cv.png``)
 and returns a :class:`CandidateResult`, small and picklable.
 
 Information criterion. With ``m`` real residuals (real and imaginary part
@@ -186,7 +187,7 @@ def evaluate_candidate(job: CandidateJob) -> CandidateResult:
     model = load_model(job.path)
     data = job.data
     full = fit(model, data, **job.fit_kwargs)
-    folds = cross_validate_candidate(model, data, full, job.fit_kwargs)
+    folds, cv = cross_validate_candidate(model, data, full, job.fit_kwargs)
     ok = full.converged
     d = (full.K_model[ok] - full.K_meas[ok]) / full.K0
     n_free = sum(1 for p in full.parameters.values() if not getattr(p, "held", False))
@@ -199,9 +200,7 @@ def evaluate_candidate(job: CandidateJob) -> CandidateResult:
                             "prediction_rms": {amplitude_key(a): v for a, v in folds.prediction_rms.items()},
                             "mean_prediction_rms": folds.mean_prediction_rms(), "aic": aic, "bic": bic,
                             "n_free": n_free, "physical_warnings": warnings}}
-    if folds.record is not None:
-        extra["cross_validation"] = folds.record
-    write_fit(full, out, plot=job.plot, extra=extra)
+    write_fit(full, out, plot=job.plot, extra=extra, cross_validation=cv)
     return CandidateResult(
         model=model.name, path=job.path, method=full.method, n_free=n_free, n_points=int(full.K_meas.size),
         fit_rms=dict(full.rms), fit_rms_all=rms_error(full.K_model[ok], full.K_meas[ok], full.K0) if ok.any()
