@@ -12,9 +12,9 @@ combinations and the solver's physical warnings at the measured points.
 from .candidate import CandidateJob, CandidateResult, evaluate_candidate, information_criteria, summarise_warnings
 from .driver import Comparison, compare, rank
 from .folds import Fold, Folds, cross_validate_candidate
-from .report import (predictions_figure_png, ranking_csv_text, ranking_figure_png, ranking_rows, report_markdown,
+from .report import (cv_gap, predictions_figure_png, ranking_csv_text, ranking_figure_png, ranking_rows, report_markdown,
                      write_comparison)
 
-__all__ = ["CandidateJob", "CandidateResult", "Comparison", "Fold", "Folds", "compare", "cross_validate_candidate",
+__all__ = ["CandidateJob", "CandidateResult", "Comparison", "cv_gap", "Fold", "Folds", "compare", "cross_validate_candidate",
            "evaluate_candidate", "information_criteria", "predictions_figure_png", "rank", "ranking_csv_text",
            "ranking_figure_png", "ranking_rows", "report_markdown", "summarise_warnings", "write_comparison"]

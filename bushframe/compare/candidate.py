@@ -136,14 +136,14 @@ def information_criteria(residual: np.ndarray, k: int) -> tuple[float, float]:
 
 
 def summarise_warnings(per_row, n_rows: int) -> list[str]:
-    """Distinct solver warnings of the rows, numbers stripped to group them, with counts and the worst case.
+    """Distinct solver warnings of the rows, grouped with their numbers stripped: one example each, with a count.
 
     ``per_row`` holds one list of warning strings per row.
     """
     groups: dict[str, list[str]] = {}
     for row in per_row:
         for w in (row or []):
-            key = re.sub(r"-?\d[\d.]*(e[-+]?\d+)?", "#", str(w))
+            key = re.sub(r"(?<![\w.])-?\d[\d.]*(e[-+]?\d+)?", "#", str(w))  # numbers, not names (wall1)
             groups.setdefault(key, []).append(str(w))
     out = []
     for texts in groups.values():

@@ -5,6 +5,9 @@
 * ``rank``, ``model``, ``file``, ``method``;
 * ``cv_rms_percent``: the mean over the left-out amplitudes of the prediction
   RMS (eq. 13) [%], the ranking key; ``cv_rms_<a>_percent`` per amplitude;
+* ``cv_gap_percent``, ``cv_gap_se_percent``: the mean difference to the best
+  candidate's prediction RMS, paired by amplitude, and its standard error [%]
+  (:func:`cv_gap`);
 * ``fit_rms_percent``: RMS of the fit to all amplitudes over every point [%];
   ``fit_rms_<a>_percent`` per amplitude;
 * ``n_free``, ``n_points``, ``aic``, ``bic``, ``delta_aic`` (to the lowest),
@@ -28,7 +31,7 @@ from ..output import atomic_write, jsonable
 from ..parameters import amplitude_key
 from .driver import Comparison
 
-__all__ = ["ranking_rows", "ranking_csv_text", "ranking_figure_png", "predictions_figure_png", "report_markdown",
+__all__ = ["cv_gap", "ranking_rows", "ranking_csv_text", "ranking_figure_png", "predictions_figure_png", "report_markdown",
            "write_comparison"]
 
 
@@ -36,12 +39,28 @@ def _pct(v) -> float | None:
     return None if v is None or not math.isfinite(v) else round(100 * float(v), 4)
 
 
+def cv_gap(r, best, amplitudes) -> tuple[float | None, float | None]:
+    """Mean and standard error of the per-amplitude difference of prediction RMS, ``r`` minus ``best`` [-].
+
+    The differences are paired by left-out amplitude; the standard error is
+    their sample standard deviation over ``sqrt(n)``. A gap within about one
+    standard error means the data do not tell the two candidates apart.
+    """
+    d = [r.cv_rms.get(a) - best.cv_rms.get(a) for a in amplitudes
+         if r.cv_rms.get(a) is not None and best.cv_rms.get(a) is not None]
+    if len(d) < 2 or r.cv_rms_mean is None:
+        return None, None
+    return float(np.mean(d)), float(np.std(d, ddof=1) / np.sqrt(len(d)))
+
+
 def ranking_rows(cmp: Comparison) -> list[dict]:
     """One dict per candidate, best first, with the columns of ``ranking.csv``."""
     best_aic = min(r.aic for r in cmp.ranking)
     rows = []
     for i, r in enumerate(cmp.ranking, 1):
+        gap, gap_se = cv_gap(r, cmp.ranking[0], cmp.amplitudes)
         row = {"rank": i, "model": r.model, "cv_rms_percent": _pct(r.cv_rms_mean),
+               "cv_gap_percent": _pct(gap), "cv_gap_se_percent": _pct(gap_se),
                "fit_rms_percent": _pct(r.fit_rms_all), "n_free": r.n_free, "n_points": r.n_points,
                "aic": round(r.aic, 3), "bic": round(r.bic, 3), "delta_aic": round(r.aic - best_aic, 3)}
         for a in cmp.amplitudes:
@@ -146,6 +165,16 @@ def _md_table(rows: list[dict], cols: list[str]) -> str:
     return head + body
 
 
+def _ties(rows: list[dict]) -> str:
+    """A sentence naming the candidates whose gap to the best is within one standard error ("" if none)."""
+    tied = [r["model"] for r in rows[1:] if r["cv_gap_percent"] is not None and r["cv_gap_se_percent"] is not None
+            and r["cv_gap_percent"] <= r["cv_gap_se_percent"]]
+    if not tied:
+        return ""
+    return (f" Within one standard error of it (the amplitudes do not tell them apart): {', '.join(tied)}; "
+            "prefer the one with fewer free parameters or the physics you can defend.")
+
+
 def report_markdown(cmp: Comparison, command: str = "", plot: bool = True) -> str:
     """``report.md``: the ranking, per-amplitude errors and every candidate's warnings."""
     rows = ranking_rows(cmp)
@@ -156,13 +185,15 @@ def report_markdown(cmp: Comparison, command: str = "", plot: bool = True) -> st
            f"K0 = {cmp.K0:.6g} N/m. " + (f"Command: `{command}`. " if command else ""),
            f"Ran {cmp.backend.get('backend')} (jobs {cmp.backend.get('jobs')}) in {cmp.elapsed_s:.1f} s.\n\n",
            f"**{best.model}** predicts a left-out amplitude best: mean cross-validated RMS "
-           f"{_pct(best.cv_rms_mean)} % (fit RMS {_pct(best.fit_rms_all)} %, {best.n_free} free parameters).\n\n",
+           f"{_pct(best.cv_rms_mean)} % (fit RMS {_pct(best.fit_rms_all)} %, {best.n_free} free parameters)."
+           + _ties(rows) + "\n\n",
            "The ranking key `cv_rms_percent` is the mean over the amplitudes of the RMS error (eq. 13) of a fit to "
            "the other amplitudes predicting that one; `fit_rms_percent` is the fit to all amplitudes. "
            "`aic` = m ln(RSS/m) + 2k over the m = 2 x points real residuals (K_model - K_meas)/K0 with k free "
            "parameters (lower is better; only differences count).\n\n",
            "## Ranking\n\n",
-           _md_table(rows, ["rank", "model", "cv_rms_percent", "fit_rms_percent", "n_free", "aic", "delta_aic"]),
+           _md_table(rows, ["rank", "model", "cv_rms_percent", "cv_gap_percent", "cv_gap_se_percent",
+                            "fit_rms_percent", "n_free", "aic", "delta_aic"]),
            "\n![ranking](ranking.png)\n\n" if plot else "\n",
            "## Prediction RMS per left-out amplitude [%]\n\n",
            _md_table(rows, ["model"] + amp_cols),
