@@ -11,6 +11,7 @@ nav:
       - Author a model variant: tutorials/dual-track.md
       - Write an element plugin: tutorials/plugin.md
       - Fit a model to measurements: tutorials/fitting.md
+      - Which physics does my bushing have?: tutorials/which-physics.md
       - Design and tolerance studies: tutorials/design-study.md
   - Theory: theory.md
   - Architecture: architecture.md

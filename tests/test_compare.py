@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from bushframe.cli import app
-from bushframe.compare import compare, information_criteria, rank, summarise_warnings, write_comparison
+from bushframe.compare import compare, cv_gap, information_criteria, rank, summarise_warnings, write_comparison
 from bushframe.data import load_measured
 from bushframe.errors import InputError
 from bushframe.fit import static_stiffness
@@ -172,9 +172,26 @@ def test_information_criteria_closed_form():
 
 
 def test_warnings_are_grouped_with_counts():
-    rows = [["cavitation: pressure falls to -12 kPa"], ["cavitation: pressure falls to -30.5 kPa", "other"], []]
+    rows = [["cavitation: pressure falls to -12 kPa", "friction never slides: element 'wall1_friction' 0.1 < 1"],
+            ["cavitation: pressure falls to -30.5 kPa", "other", "friction never slides: element 'wall2_friction' "
+                                                                 "2e-3 < 1"], []]
     out = summarise_warnings(rows, 3)
-    assert out == ["cavitation: pressure falls to -12 kPa (at 2 of 3 points)", "other"]
+    assert out == ["cavitation: pressure falls to -12 kPa (at 2 of 3 points)",
+                   "friction never slides: element 'wall1_friction' 0.1 < 1", "other",
+                   "friction never slides: element 'wall2_friction' 2e-3 < 1"]
+
+
+def test_cv_gap_is_the_paired_mean_difference_and_its_standard_error():
+    class R:
+        def __init__(self, cv):
+            self.cv_rms = dict(zip((1.0, 2.0, 3.0, 4.0), cv))
+            self.cv_rms_mean = float(np.mean(cv))
+
+    best, other = R([0.05, 0.03, 0.06, 0.19]), R([0.06, 0.04, 0.06, 0.18])
+    gap, se = cv_gap(other, best, [1.0, 2.0, 3.0, 4.0])
+    d = np.array([0.01, 0.01, 0.0, -0.01])
+    assert gap == pytest.approx(d.mean()) and se == pytest.approx(d.std(ddof=1) / 2)
+    assert cv_gap(best, best, [1.0, 2.0, 3.0, 4.0]) == (0.0, 0.0)
 
 
 def test_rank_puts_failed_cross_validation_last():

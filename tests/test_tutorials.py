@@ -147,8 +147,28 @@ def test_tutorial_3_fit(tmp_path):
     assert all(p["stderr"] is not None and p["stderr"] > 0 for p in nl["parameters"].values())
 
 
+@pytest.mark.slow
+@needs_bash
+@needs_cli
+def test_tutorial_4_which_physics(tmp_path):
+    """The comparison tutorial (QUICK: IV-1 against the linear-track variant, a few minutes on a busy machine)."""
+    import csv
+
+    res = _run("04_which_physics.sh", tmp_path, env={"QUICK": "1"}, timeout=1500)
+    assert "model IV-2-linear-track is valid" in res.stdout + res.stderr
+    full = (tmp_path / "IV-2-linear-track.full.yaml").read_text()
+    assert "extends" not in full.split("\n", 2)[2] and "track_laminar" in full
+    rows = list(csv.DictReader(open(tmp_path / "compare" / "ranking.csv", newline="")))
+    assert [r["model"] for r in rows] == ["IV-2-linear-track", "IV-1"]   # what the page reports
+    assert float(rows[0]["cv_rms_percent"]) < float(rows[1]["cv_rms_percent"])
+    for r in rows:
+        assert (tmp_path / "compare" / r["model"] / "fitted.yaml").is_file()
+    assert "cross-validated" in res.stdout
+
+
 def test_tutorial_pages_include_their_scripts():
-    pages = {"dual-track.md": "01_dual_track.sh", "plugin.md": "02_plugin.sh", "fitting.md": "03_fit.sh"}
+    pages = {"dual-track.md": "01_dual_track.sh", "plugin.md": "02_plugin.sh", "fitting.md": "03_fit.sh",
+             "which-physics.md": "04_which_physics.sh"}
     for page, script in pages.items():
         text = (ROOT / "docs" / "tutorials" / page).read_text(encoding="utf-8")
         assert f'--8<-- "examples/tutorials/{script}"' in text
