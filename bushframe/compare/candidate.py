@@ -88,7 +88,8 @@ class CandidateResult:
         Physical warnings of the fitted model at the measured points (the solver's: cavitation,
         friction that never slides, ...), each with how many points show it.
     fit_warnings : list of str
-        The fitter's own warnings and notes worth acting on.
+        The fitter's own warnings, its cavitation note (the lowest pressure at the fitted points), and
+        non-convergence.
     folds : Folds
         Predictions of the left-out amplitudes (for the figures).
     cv_implementation : str
@@ -169,6 +170,7 @@ def _fit_summary(res) -> tuple[list, list, list, list]:
     poorly = [c.get("text") or str(c.get("combination")) for c in getattr(res, "non_identifiable", []) or []]
     held = [f"{k}: {why}" for k, why in (getattr(res, "held", None) or {}).items()]
     warnings = list(getattr(res, "warnings", None) or [])
+    warnings += [n for n in (getattr(res, "notes", None) or []) if str(n).startswith("cavitation")]
     if not res.success:
         warnings.append(f"the fit did not converge: {res.message}")
     if not np.all(res.converged):
