@@ -1,0 +1,103 @@
+"""Leave-one-amplitude-out cross-validation of one candidate, as the comparison needs it.
+
+:func:`cross_validate_candidate` runs the fitter's cross-validation
+(:func:`bushframe.fit.crossval.cross_validate`, ``start="fit"``): for each
+amplitude, a fit to the other amplitudes started from the fit to all of them,
+then the prediction of the left-out amplitude by that fold's model (a table
+entry at the left-out amplitude, such as IV-2's ``A_x@2mm``, interpolated in
+amplitude from the fold's fitted entries). It keeps what the ranking and the
+figures need as a :class:`Folds`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Fold", "Folds", "cross_validate_candidate"]
+
+
+@dataclass
+class Fold:
+    """The prediction of one left-out amplitude.
+
+    Attributes
+    ----------
+    left_out : float
+        The amplitude left out [m].
+    prediction_rms : float or None
+        Eq. (13) of the prediction at ``left_out`` [-] (None when no point could be evaluated).
+    frequency_hz : ndarray
+        The left-out points [Hz].
+    K_meas, K_pred : complex ndarray
+        Measured and predicted K there [N/m] (``K_pred`` NaN where not evaluated).
+    fold_rms : dict of float to float
+        The fold's own fit RMS per fitted amplitude [-].
+    notes : list of str
+    """
+
+    left_out: float
+    prediction_rms: float | None
+    frequency_hz: np.ndarray
+    K_meas: np.ndarray
+    K_pred: np.ndarray
+    fold_rms: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+
+
+@dataclass
+class Folds:
+    """Every fold of one candidate, and which implementation computed them.
+
+    Attributes
+    ----------
+    folds : dict of float to Fold
+        Left-out amplitude [m] -> fold, in amplitude order.
+    implementation : str
+        What computed them (``bushframe.fit.crossval``).
+    """
+
+    folds: dict
+    implementation: str
+
+    @property
+    def prediction_rms(self) -> dict:
+        """Left-out amplitude [m] -> prediction RMS [-] (None where not evaluated)."""
+        return {a: f.prediction_rms for a, f in self.folds.items()}
+
+    def mean_prediction_rms(self) -> float | None:
+        """Mean over the left-out amplitudes of the prediction RMS [-]; None if any fold failed."""
+        vals = list(self.prediction_rms.values())
+        if not vals or any(v is None for v in vals):
+            return None
+        return float(np.mean(vals))
+
+
+def cross_validate_candidate(model, data, full_fit, fit_kwargs: dict) -> tuple[Folds, object]:
+    """Leave-one-amplitude-out cross-validation of ``model`` on ``data``, starting from ``full_fit``.
+
+    Parameters
+    ----------
+    model : Model
+        The candidate as given (start values, bounds, ``vary`` flags).
+    data : MeasuredData
+        At least two amplitudes.
+    full_fit : FitResult
+        The fit to all amplitudes (every fold starts from it).
+    fit_kwargs : dict
+        What the full fit was given (``method``, ``K0``, ...).
+
+    Returns
+    -------
+    folds : Folds
+        Small and picklable.
+    cv : CrossValidation
+        The fitter's result (for :func:`~bushframe.fit.write_fit`'s ``cross_validation``).
+    """
+    from ..fit.crossval import cross_validate  # noqa: PLC0415
+
+    cv = cross_validate(model, data, full_fit=full_fit, start="fit", workers=1, **fit_kwargs)
+    folds = {float(a): Fold(float(a), f.prediction_rms, np.asarray(f.frequency_hz), np.asarray(f.K_meas),
+                            np.asarray(f.K_pred), dict(f.fit.rms), list(f.notes))
+             for a, f in cv.folds.items()}
+    return Folds(folds, "bushframe.fit.crossval"), cv
