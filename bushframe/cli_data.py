@@ -86,7 +86,7 @@ def k0_origin(measured, opts: DataOptions, K0_used: float, fallback: str) -> str
     K0_used : float
         The value used [N/m].
     fallback : str
-        What was used when no K0 was given anywhere (``"k_r of the model"``).
+        What was used when no K0 was given anywhere (``"the start model's K(0)"``).
     """
     if opts.k0 is not None:
         where = "--k0"

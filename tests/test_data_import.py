@@ -234,7 +234,7 @@ def test_fit_command_reads_a_rig_file_and_says_which_k0(tmp_path, rig_files):
             "--amplitudes", "0.5", "--no-plot", "--out", str(tmp_path / "f")]
     res = RUNNER.invoke(app, args)
     assert res.exit_code == 0, res.output
-    assert "K0 = 1e+06 N/m (k_r of the model; no K0 was given" in res.output
+    assert "K0 = 1e+06 N/m (the start model's K(0); no K0 was given" in res.output
     res = RUNNER.invoke(app, args + ["--k0", "1200 N/mm"])
     assert res.exit_code == 0, res.output
     assert "K0 = 1.2e+06 N/m (--k0)" in res.output
