@@ -46,7 +46,8 @@ def compare_command(
     these prediction RMS errors (eq. 13); the fit RMS, free parameters, AIC,
     bound hits, weak combinations and physical warnings stand beside it.
 
-    Writes OUT/ranking.csv (best first), OUT/report.md, OUT/comparison.json,
+    Writes OUT/ranking.csv (best first), OUT/report.md, OUT/report.html (one
+    self-contained page), OUT/comparison.json,
     OUT/ranking.png, OUT/predictions.png and OUT/<model name>/ (fitted.yaml,
     fit.json, fit.png) for every candidate.
 

@@ -174,10 +174,11 @@ def markdown_to_html(text: str, image_dir=None) -> tuple[str, list[tuple[int, st
     return "\n".join(out), headings
 
 
-def study_report_html(markdown: str, out_dir, data_file=None) -> str:
-    """``report.html`` of ``bushframe study``: its report.md as a page, the figures of ``out_dir`` embedded."""
+def study_report_html(markdown: str, out_dir, data_file=None, default_title: str = "bushframe study") -> str:
+    """``report.html`` of ``bushframe study`` (and ``compare``): its report.md as a page, the figures of
+    ``out_dir`` embedded; the title is the first level-1 heading (else ``default_title``)."""
     body, headings = markdown_to_html(markdown, image_dir=out_dir)
-    title = next((t for level, _, t in headings if level == 1), "bushframe study")
+    title = next((t for level, _, t in headings if level == 1), default_title)
     return html_page(title, body, headings, provenance(data_file))
 
 

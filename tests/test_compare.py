@@ -148,6 +148,9 @@ def test_outputs_of_a_comparison(case):
     for name in ("ranking.png", "predictions.png", "report.md", "comparison.json"):
         assert (out / name).stat().st_size > 0
     assert "| 1 | gen |" in (out / "report.md").read_text()
+    page = (out / "report.html").read_text()       # self-contained: both figures embedded, nothing fetched
+    assert page.count('src="data:image/png;base64,') == 2 and "http://" not in page and "https://" not in page
+    assert "<td>gen</td>" in page or ">gen<" in page
 
 
 def test_aic_matches_its_formula_from_the_residuals(case):

@@ -213,8 +213,10 @@ def report_markdown(cmp: Comparison, command: str = "", plot: bool = True) -> st
 
 
 def write_comparison(cmp: Comparison, out_dir, *, plot: bool = True, command: str = "") -> dict[str, Path]:
-    """Write ``ranking.csv``, ``comparison.json``, ``report.md`` (and ``ranking.png``, ``predictions.png``)."""
+    """Write ``ranking.csv``, ``comparison.json``, ``report.md``, ``report.html`` (one self-contained page, the
+    figures embedded) and, with ``plot``, ``ranking.png`` and ``predictions.png``."""
     from .. import __version__  # noqa: PLC0415
+    from ..report_html import study_report_html  # noqa: PLC0415
 
     out = Path(out_dir)
     paths = {"csv": out / "ranking.csv", "json": out / "comparison.json", "md": out / "report.md"}
@@ -231,5 +233,9 @@ def write_comparison(cmp: Comparison, out_dir, *, plot: bool = True, command: st
         atomic_write(paths["ranking_png"], ranking_figure_png(cmp))
         paths["predictions_png"] = out / "predictions.png"
         atomic_write(paths["predictions_png"], predictions_figure_png(cmp))
-    atomic_write(paths["md"], report_markdown(cmp, command, plot))
+    markdown = report_markdown(cmp, command, plot)
+    atomic_write(paths["md"], markdown)
+    paths["html"] = out / "report.html"
+    data_file = Path(cmp.data_source) if cmp.data_source and Path(cmp.data_source).is_file() else None
+    atomic_write(paths["html"], study_report_html(markdown, out, data_file, "bushframe compare"))
     return paths
