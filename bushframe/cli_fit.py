@@ -250,11 +250,8 @@ def fit_command(
       bushframe fit model_defs/IV-1.yaml --data examples/data/measured_dynamic_stiffness.csv --vary k_r,eta_c,mu_c
     """
     from .errors import BushframeError  # noqa: PLC0415
-    from .fit import fit, write_fit  # noqa: PLC0415
-
     from .resources import resolve_data  # noqa: PLC0415
 
-    cv = None
     try:
         found = resolve_data(data)
         say_note(found.note, quiet)
@@ -272,20 +269,8 @@ def fit_command(
         if not quiet:
             err.print(f"fitting model {setup.model.name} ({model_file}) to {data} ({len(setup.measured)} points), "
                       f"method {setup.method}" + (", per amplitude" if per_amplitude else ""))
-        log = (lambda msg: None) if quiet else err.print
-        kwargs = dict(vary=setup.free, method=setup.method, settings=setup.settings, max_nfev=max_nfev, K0=setup.K0,
-                      options=fit_opts)
-        with guard(verbose):
-            t0 = time.perf_counter()
-            res = fit(setup.model, setup.measured, per_amplitude=per_amplitude, amplitudes=setup.amplitudes_m,
-                      progress=_fit_progress(quiet, verbose), log=log, **kwargs)
-            if cross_validate:
-                cv = _cross_validation(setup, res, kwargs, log)
-            with interrupts_deferred():  # the fitted files form one consistent set
-                paths = write_fit(res, out_dir, plot=not no_plot, cross_validation=cv)
-                paths["html"] = _write_fit_html(paths, out_dir, data)
-            if not quiet:
-                err.print(f"fit finished in {time.perf_counter() - t0:.1f} s")
+        res, cv, paths = _fit_and_write(setup, fit_opts, max_nfev, per_amplitude, cross_validate, out_dir, no_plot,
+                                        data, quiet, verbose)
     except (BushframeError, KeyError) as exc:
         fail(exc)
     except KeyboardInterrupt:
@@ -293,6 +278,29 @@ def fit_command(
         raise typer.Exit(EXIT_INTERRUPT)
     first = next(iter(res.results.values())) if hasattr(res, "results") else res
     _report_fit(res, paths, quiet, k0_origin(setup.measured, setup.data_options, first.K0, f"the {first.K0_source}"), cv)
+
+
+def _fit_and_write(setup: _FitSetup, fit_opts, max_nfev, per_amplitude: bool, cross_validate: bool, out_dir,
+                   no_plot: bool, data, quiet: bool, verbose: bool):
+    """Run the fit (and the cross-validation when asked) and write its files; (result, cross-validation, paths)."""
+    from .fit import fit, write_fit  # noqa: PLC0415
+
+    cv = None
+    log = (lambda msg: None) if quiet else err.print
+    kwargs = dict(vary=setup.free, method=setup.method, settings=setup.settings, max_nfev=max_nfev, K0=setup.K0,
+                  options=fit_opts)
+    with guard(verbose):
+        t0 = time.perf_counter()
+        res = fit(setup.model, setup.measured, per_amplitude=per_amplitude, amplitudes=setup.amplitudes_m,
+                  progress=_fit_progress(quiet, verbose), log=log, **kwargs)
+        if cross_validate:
+            cv = _cross_validation(setup, res, kwargs, log)
+        with interrupts_deferred():  # the fitted files form one consistent set
+            paths = write_fit(res, out_dir, plot=not no_plot, cross_validation=cv)
+            paths["html"] = _write_fit_html(paths, out_dir, data)
+        if not quiet:
+            err.print(f"fit finished in {time.perf_counter() - t0:.1f} s")
+    return res, cv, paths
 
 
 def _write_fit_html(paths: dict, out_dir, data) -> Path:
