@@ -25,7 +25,6 @@ from bushframe.errors import BushframeError
 from bushframe.model import Model, load_model
 from bushframe.registry import registry
 from bushframe.schema import network_from_data
-from bushframe.sweep import run
 from bushframe.yamlio import load_yaml
 
 from conftest import EXAMPLES, MODEL_DEFS, MODEL_NAMES

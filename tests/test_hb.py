@@ -18,10 +18,10 @@ from bushframe.solvers.rk4gl import RK4GLSettings, solve_rk4gl
 from bushframe.sweep import batch_grid, run
 from bushframe.yamlio import load_yaml
 
+from conftest import MODEL_DEFS, interrupt_after
+
 #: HB resolution for the accuracy comparisons (the solver default k_tol = 1e-3 is tuned for speed)
 ACCURATE = HBSettings(k_tol=1e-5)
-
-from conftest import MODEL_DEFS, interrupt_after
 
 AMPS_M = np.array([0.1, 0.5, 1.0, 2.0]) * 1e-3      # default sweep, peak-to-peak [m]
 FREQS_HZ = np.arange(1.0, 51.0)                    # [Hz]

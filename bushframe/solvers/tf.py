@@ -107,7 +107,7 @@ def tf_sensitivities(asm, prep, s: np.ndarray, targets, rel_step: float = 1e-5) 
     # the batch, then every parameter moved up, then down: one assembly of all matrices
     both = stacked_perturbation(asm, prep, targets, steps, signs=(1.0, -1.0), include_base=True)
     M_all, rhs_all, out_all, outx_all = asm.transfer_matrix(both, np.tile(s, 2 * P + 1))
-    M, rhs, out, out_x = M_all[:B], rhs_all[:B], out_all[:B], outx_all[:B]
+    M, rhs, out = M_all[:B], rhs_all[:B], out_all[:B]
     up, dn = slice(B, B + P * B), slice(B + P * B, None)
     den = 2.0 * steps.reshape(P * B)
     dM, drhs, dout, doutx = [((a[up] - a[dn]).T / den).T for a in (M_all, rhs_all, out_all, outx_all)]

@@ -109,10 +109,7 @@ class _Sweep:
         """Solve the chunks one after the other in this process."""
         col, n = self.collector, len(self.amp)
         for idx in plan.chunks:
-            prog = None
-            if progress is not None:
-                off = int(col.done.sum())
-                prog = (lambda d_, t_, off=off: progress(off + d_, n))
+            prog = None if progress is None else _offset_progress(progress, int(col.done.sum()), n)
             try:
                 part = timed(self.model, self.solver, self.amp[idx], self.freq[idx], prog)
             except ChunkInterrupted as stop:  # the rows this chunk had finished are kept
@@ -167,3 +164,10 @@ def finish_rows(model: Model, state: SteadyState, done: np.ndarray, vapour_pa: f
     diag = state.diagnostics_record()
     diag["warnings"] = state.warnings
     return diag
+
+
+def _offset_progress(progress, offset: int, total: int):
+    """A chunk's ``progress(done, chunk_total)`` reported as ``progress(offset + done, total)`` of the sweep."""
+    def chunk_progress(done, _chunk_total):
+        progress(offset + done, total)
+    return chunk_progress
