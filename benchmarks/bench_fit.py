@@ -42,7 +42,7 @@ from bushframe.fit import Evaluator, FitOptions, _Problem, _scaling, fit, hb_ava
 from bushframe.model import load_model
 from bushframe.solvers import get_solver
 
-from conftest import MODEL_DEFS, ROOT
+from conftest import MODEL_DEFS, ROOT, full_or_quick, quick
 
 DATA = ROOT / "examples" / "data" / "measured_dynamic_stiffness.csv"
 MODES = ["legacy", "new"]
@@ -67,7 +67,8 @@ def _timed(benchmark, fn, rounds: int = 1):
         t0 = time.perf_counter()
         out["value"] = fn()
         out["seconds"] = time.perf_counter() - t0
-    benchmark.pedantic(run, rounds=rounds, iterations=1)
+    benchmark.pedantic(run, rounds=full_or_quick(rounds, 1), iterations=1)
+    # with --benchmark-disable (quick mode) pytest-benchmark keeps no stats: the one run's own time
     return out["value"], benchmark.stats.stats.min if benchmark.stats else out["seconds"]
 
 
@@ -96,13 +97,13 @@ def test_jacobian(benchmark, shared_results, mode):
         u1 = u0 + 0.01                                # an LM step: residual + Jacobian there
         prob.fun(u1)
         return prob.jac(u1)
-    J, _ = _timed(benchmark, one, rounds=2)
+    J, seconds = _timed(benchmark, one, rounds=2)
     assert np.all(np.isfinite(J))
     err = _jacobian_error(J)
     # sensitivities: the derivative of the same discretisation (1e-4, as tests/test_fit_sensitivity.py);
     # finite differences of re-solved points carry their step's truncation and the resolution's jumps
     assert err < (1e-4 if mode == "new" else 5e-2), err
-    _record(benchmark, shared_results, "jacobian", mode, benchmark.stats.stats.min, max_column_error=err)
+    _record(benchmark, shared_results, "jacobian", mode, seconds, max_column_error=err)
 
 
 def _jacobian_error(J: np.ndarray, h: float = 1e-5) -> float:
@@ -140,8 +141,11 @@ def _fit_case(case: str, mode: str):
 @pytest.mark.parametrize("case", ["fit_IV-1", "fit_IV-1_small", "fit_II"])
 @pytest.mark.parametrize("mode", MODES)
 def test_fit(benchmark, shared_results, case, mode):
+    if quick() and mode == "legacy" and case == "fit_IV-1":
+        pytest.skip("quick mode: the legacy fitter's full IV-1 fit takes minutes (its new counterpart runs, "
+                    "and the legacy fitter runs in fit_IV-1_small and fit_II)")
     benchmark.group = case
-    res, _ = _timed(benchmark, _fit_case(case, mode), rounds=1 if case.startswith("fit_IV-1") else 3)
+    res, seconds = _timed(benchmark, _fit_case(case, mode), rounds=1 if case.startswith("fit_IV-1") else 3)
     rms = {f"{a * 1e3:g}mm": v for a, v in res.rms.items()}
     fitted, start = _reference_rms(res)
     for a, v in res.rms.items():          # the reported RMS is that of the fitted model, re-solved
@@ -157,7 +161,7 @@ def test_fit(benchmark, shared_results, case, mode):
         target = {f"{a * 1e3:g}mm": fitted[a] / before
                   for a, before in {1e-4: 0.0968, 5e-4: 0.1022, 1e-3: 0.0550, 2e-3: 0.2491}.items()}
         print(f"\nfit_IV-1 RMS / issue-11 baseline per amplitude: {target}")
-    _record(benchmark, shared_results, case, mode, benchmark.stats.stats.min, rms=rms, cost=getattr(res, "cost", None),
+    _record(benchmark, shared_results, case, mode, seconds, rms=rms, cost=getattr(res, "cost", None),
             rms_resolved={f"{a * 1e3:g}mm": v for a, v in fitted.items()},
             rms_start={f"{a * 1e3:g}mm": v for a, v in start.items()}, rms_over_issue_baseline=target)
 
