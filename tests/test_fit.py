@@ -13,7 +13,7 @@ from bushframe.cli import app
 from bushframe.data import MeasuredData, load_measured, write_measured_csv
 from bushframe.errors import InputError
 from bushframe.fit import (Evaluator, FitOptions, PerAmplitudeFit, fit, fitted_model_text, hb_available,
-                           resolve_vary, rms_by_amplitude, rms_error, write_fit)
+                           resolve_vary, rms_by_amplitude, rms_error, static_stiffness, write_fit)
 from bushframe.model import load_model
 from bushframe.solvers.rk4gl import RK4GLSettings
 from bushframe.solvers import Reason
@@ -460,7 +460,8 @@ def _nonlinear_recovery(method, settings=None):
     assert b.ok.all(), b.reason
     rng = np.random.default_rng(5)
     eps = 0.005 * (rng.standard_normal(b.K.size) + 1j * rng.standard_normal(b.K.size)) / math.sqrt(2)
-    data = MeasuredData(A, F, b.K[0] * (1 + eps), K0=1e6, source="synthetic IV-1")
+    # the data's K0 is a measurement at 0 Hz for the fitter (the static datum): the true model's own K(0)
+    data = MeasuredData(A, F, b.K[0] * (1 + eps), K0=static_stiffness(true), source="synthetic IV-1")
     keys = ["k_r", "A_x", "eta_c", "mu_c"]
     truth = {e.key: e.value for e in true.parameters.entries()}
     res = fit(away(true, keys, 0.3), data, vary=keys, method=method, settings=settings, max_nfev=20)
