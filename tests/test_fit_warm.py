@@ -17,7 +17,7 @@ import pytest
 
 from bushframe.data import MeasuredData
 from bushframe.errors import SolverInterrupted
-from bushframe.fit import _DIFF_STEPS, Evaluator, _Problem, _scaling, fit
+from bushframe.fit import _DIFF_STEPS, Evaluator, FitOptions, _Problem, _scaling, fit
 from bushframe.model import load_model
 from bushframe.solvers import SteadyState
 from bushframe.solvers.hb import HBSettings, HBStart, solve_hb
@@ -226,8 +226,11 @@ def test_warm_and_cold_jacobians_fit_to_the_same_parameters(iv1):
     data = MeasuredData(AMPS, FREQS, b.K[0] * (1 + eps), K0=1e6, source="synthetic IV-1")
     start = iv1.with_values({"k_r": 1.2e6, "eta_c": 1.6e4, "mu_c": 4.5})
     keys = ["k_r", "eta_c", "mu_c"]
-    rw = fit(start, data, vary=keys, method="hb", max_nfev=30, warm_start=True)
-    rc = fit(start, data, vary=keys, method="hb", max_nfev=30, warm_start=False)
+    # finite-difference Jacobians, warm against cold: the fitter's finite-difference path (FitOptions.legacy();
+    # its default Jacobian is the solver's sensitivities, and every evaluation then warm-starts)
+    fd = FitOptions.legacy()
+    rw = fit(start, data, vary=keys, method="hb", max_nfev=30, warm_start=True, options=fd)
+    rc = fit(start, data, vary=keys, method="hb", max_nfev=30, warm_start=False, options=fd)
     assert rw.success and rc.success
     assert rw.settings["warm_start_jacobian"] and not rc.settings["warm_start_jacobian"]
     assert rw.settings["diff_step"] == _DIFF_STEPS["hb"][0] and rc.settings["diff_step"] == 2e-3

@@ -263,7 +263,8 @@ def test_IV1_full_sweep_agrees_with_rk4gl(values):
     """
     model = _iv1(values)
     asm, prep, freq, amp = _batch(model)
-    hb = solve_hb(asm, prep, freq, amp, ACCURATE)
+    # far from the baseline four rows (0.5 mm, 23-26 Hz) settle to 1e-5 only at H = 160: room for them
+    hb = solve_hb(asm, prep, freq, amp, ACCURATE.replace(max_harmonics=256))
     assert hb.converged.all()
     K = {}
     for N in (256, 512):
