@@ -20,7 +20,7 @@ from bushframe.errors import InputError
 from bushframe.fit import fit
 from bushframe.model import load_model
 
-from conftest import DATA_CSV, MODEL_DEFS
+from conftest import DATA_CSV, MODEL_DEFS, needs_clone
 
 import openpyxl  # a declared dependency: its absence is a broken install, not a skip
 
@@ -252,6 +252,7 @@ def test_plot_command_prints_the_rms_error_with_its_k0(tmp_path, rig_files):
     assert "0.1 mm 0.00 % (50 points)" in res.output and "(--k0)" in res.output
 
 
+@needs_clone
 def test_data_files_page_documents_every_synonym_and_word():
     from pathlib import Path
 

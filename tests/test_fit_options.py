@@ -5,7 +5,6 @@ import json
 import math
 import pickle
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,8 +18,9 @@ from bushframe.fit.starts import quasi_random_starts, thin
 from bushframe.model import load_model
 from bushframe.sweep import run
 
-ROOT = Path(__file__).resolve().parents[1]
-MODELS = ROOT / "model_defs"
+from conftest import MODEL_DEFS
+
+MODELS = MODEL_DEFS      # the installed model files (also outside the clone)
 FREQS = np.arange(1.0, 51.0, 3.0)
 
 

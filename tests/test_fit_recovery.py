@@ -10,7 +10,6 @@ datum and without it.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,8 +19,9 @@ from bushframe.fit import Evaluator, fit, hb_available, resolve_vary, static_sti
 from bushframe.model import load_model
 from bushframe.solvers.hb import HBSettings
 
-ROOT = Path(__file__).resolve().parents[1]
-MODELS = ROOT / "model_defs"
+from conftest import MODEL_DEFS
+
+MODELS = MODEL_DEFS      # the installed model files (also outside the clone)
 
 #: The chosen IV-1 parameter set [SI].
 TRUTH = {"k_r": 1.1e6, "eta_r": 1.2e5, "alpha_r": 0.22, "A_x": 2.8e-3, "I_i": 1.5e7, "xi_R": 3.0,

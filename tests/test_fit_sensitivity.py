@@ -9,7 +9,6 @@ that an element uses, at the file's values and at a far parameter set.
 """
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,8 +17,9 @@ from bushframe.fit import Evaluator, _Problem, _scaling, hb_available, resolve_v
 from bushframe.model import load_model
 from bushframe.solvers import Capability, get_solver
 
-ROOT = Path(__file__).resolve().parents[1]
-MODELS = ROOT / "model_defs"
+from conftest import MODEL_DEFS
+
+MODELS = MODEL_DEFS      # the installed model files (also outside the clone)
 
 AMPS = np.repeat([1e-4, 2e-3], 4)
 FREQS = np.tile([3.0, 9.0, 17.0, 41.0], 2)

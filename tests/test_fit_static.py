@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,8 +15,9 @@ from bushframe.fit.static import static_sensitivities
 from bushframe.model import load_model
 from bushframe.sweep import run
 
-ROOT = Path(__file__).resolve().parents[1]
-MODELS = ROOT / "model_defs"
+from conftest import MODEL_DEFS
+
+MODELS = MODEL_DEFS      # the installed model files (also outside the clone)
 FREQS = np.arange(1.0, 51.0, 3.0)
 
 CLOSED = """\
