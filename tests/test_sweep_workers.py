@@ -138,7 +138,7 @@ def _rows(path):
 def test_cli_run_jobs_survives_a_killed_worker(tmp_path):
     """`bushframe run --jobs 2`: SIGKILL to one worker mid-run -> exit 0, every point, the same stiffness.csv."""
     cmd = [sys.executable, "-m", "bushframe.cli", "run", str(MODEL_DEFS / "IV-1.yaml"), "--method", "hb",
-           "--freqs", "1:50:0.1", "--jobs", "2", "--chunk-rows", "8", "--no-plot", "--solver-setting", "k_tol=1.0e-4"]
+           "--freqs", "1:50:0.1", "--jobs", "2", "--chunk-rows", "8", "--no-plot", "--solver-setting", "k_tol=1.0e-5"]
     full = subprocess.run(cmd + ["--out", str(tmp_path / "full")], capture_output=True, text=True, timeout=600)
     assert full.returncode == 0, full.stderr
     proc = subprocess.Popen(cmd + ["--out", str(tmp_path / "killed")], stdout=subprocess.PIPE,
