@@ -212,14 +212,15 @@ def interrupts_deferred():
 class ProgressBar:
     """A rich progress bar on stderr when it is a terminal (and not --quiet); otherwise silent."""
 
-    def __init__(self, enabled: bool, total: int, label: str):
+    def __init__(self, enabled: bool, total: int, label: str, unit: str = "points", left: str = ""):
+        """``unit`` names what is counted; ``left`` is a word printed before the time remaining."""
         self.bar = None
         if enabled and err.is_terminal:
             from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,  # noqa: PLC0415
                                        TimeElapsedColumn, TimeRemainingColumn)
-            self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                TextColumn("points"), TimeElapsedColumn(), TimeRemainingColumn(),
-                                console=err, transient=True)
+            columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn(unit),
+                       TimeElapsedColumn()] + ([TextColumn(left)] if left else []) + [TimeRemainingColumn()]
+            self.bar = Progress(*columns, console=err, transient=True)
             self.task = self.bar.add_task(label, total=total)
 
     def __enter__(self):

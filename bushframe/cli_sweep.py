@@ -15,41 +15,13 @@ from typing import Optional
 import typer
 from rich.markup import escape
 
-from .cli_support import EXIT_INTERRUPT, EXIT_NOT_CONVERGED, err, guard, sigterm_as_interrupt
+from .cli_support import EXIT_INTERRUPT, EXIT_NOT_CONVERGED, ProgressBar, err, guard, sigterm_as_interrupt
 
 __all__ = ["register", "sweep_command"]
 
 SWEEP_EXIT_CODES = ("Exit codes: 0 every variant computed; 1 internal error; 2 bad input (study, model or data file, "
                     "flags); 3 some variants failed (listed, status and reason in variants.parquet); 130 interrupted "
                     "(finished tasks kept in OUT/parts: rerun with --resume).")
-
-
-class _Progress:
-    """A rich progress bar of the variants with the time left (stderr, when it is a terminal)."""
-
-    def __init__(self, enabled: bool, total: int, label: str):
-        self.bar = None
-        if enabled and err.is_terminal:
-            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,  # noqa: PLC0415
-                                       TimeElapsedColumn, TimeRemainingColumn)
-            self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                TextColumn("variants"), TimeElapsedColumn(), TextColumn("left"),
-                                TimeRemainingColumn(), console=err, transient=True)
-            self.task = self.bar.add_task(label, total=total)
-
-    def __enter__(self):
-        if self.bar is not None:
-            self.bar.start()
-        return self
-
-    def __exit__(self, *exc):
-        if self.bar is not None:
-            self.bar.stop()
-        return False
-
-    def __call__(self, done: int, total: int) -> None:
-        if self.bar is not None:
-            self.bar.update(self.task, completed=done, total=total)
 
 
 def _report(res, out_dir: Path, quiet: bool, verbose: bool) -> None:
@@ -124,7 +96,7 @@ def sweep_command(
                       f"{len(study.amplitudes_m)} amplitude(s) x {len(study.frequencies_hz)} frequencies, "
                       f"solver {study.solver}, {n_tasks} task(s) on {where}")
         try:
-            with sigterm_as_interrupt(), _Progress(not quiet, n_var, study.name) as bar:
+            with sigterm_as_interrupt(), ProgressBar(not quiet, n_var, study.name, unit="variants", left="left") as bar:
                 res = run_study(study, model, out_dir, backend=backend, resume=resume, progress=bar)
         except StudyInterrupted as stop:
             err.print(f"interrupted: {stop.done} of {stop.total} task(s) finished and kept in {out_dir / 'parts'}; "
