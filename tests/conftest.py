@@ -21,6 +21,14 @@ needs_clone = pytest.mark.skipif(not EXAMPLES.is_dir(),
                                         "(tests run outside the clone against the installed wheel)")
 
 
+def line_of(text: str, needle: str) -> int:
+    """The 1-based line of ``text`` holding ``needle`` (what a located error must name)."""
+    for i, line in enumerate(text.splitlines(), 1):
+        if needle in line:
+            return i
+    raise AssertionError(needle)
+
+
 def interrupt_after(k: int):
     """A ``progress(done, total)`` callback raising KeyboardInterrupt (as Ctrl-C would) once ``k`` rows are done.
 

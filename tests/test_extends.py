@@ -13,7 +13,7 @@ from bushframe.extends import resolve_model_file, resolved_model_text
 from bushframe.model import load_model
 from bushframe.sweep import run
 
-from conftest import EXAMPLES, MODEL_DEFS, needs_clone
+from conftest import EXAMPLES, MODEL_DEFS, needs_clone, line_of
 
 IV1 = (MODEL_DEFS / "IV-1.yaml").read_text()
 IV2 = (MODEL_DEFS / "IV-2.yaml").read_text()
@@ -49,13 +49,6 @@ def write(folder, name, text):
     p = folder / name
     p.write_text(text)
     return p
-
-
-def line_of(text: str, needle: str) -> int:
-    for i, line in enumerate(text.splitlines(), 1):
-        if needle in line:
-            return i
-    raise AssertionError(needle)
 
 
 def expect_error(path, text, *needles, line_needle=None, file=None):

@@ -30,7 +30,7 @@ from bushframe.solvers.diagnostics import apply_diagnoses
 from bushframe.solvers.rk4gl import RK4GLSettings
 from bushframe.sweep import SweepInterrupted, SweepMemoryError, plan_chunks, run
 
-from conftest import DATA_CSV, MODEL_DEFS, interrupt_after
+from conftest import DATA_CSV, MODEL_DEFS, interrupt_after, line_of
 
 IV1 = (MODEL_DEFS / "IV-1.yaml").read_text()
 II = (MODEL_DEFS / "II.yaml").read_text()
@@ -49,10 +49,6 @@ def write(tmp_path, text, name="bad.yaml"):
     p = tmp_path / name
     p.write_text(text)
     return p
-
-
-def line_of(text, needle):
-    return next(i for i, line in enumerate(text.splitlines(), 1) if needle in line)
 
 
 # ---------------------------------------------------------------------------

@@ -9,7 +9,7 @@ import pytest
 from bushframe.errors import InputError
 from bushframe.model import load_model, parse_assignment
 
-from conftest import MODEL_DEFS, MODEL_NAMES
+from conftest import MODEL_DEFS, MODEL_NAMES, line_of
 
 IV1 = (MODEL_DEFS / "IV-1.yaml").read_text()
 
@@ -18,13 +18,6 @@ def write(tmp_path, text, name="bad.yaml"):
     p = tmp_path / name
     p.write_text(text)
     return p
-
-
-def line_of(text: str, needle: str) -> int:
-    for i, line in enumerate(text.splitlines(), 1):
-        if needle in line:
-            return i
-    raise AssertionError(needle)
 
 
 def expect_error(tmp_path, text, *needles, line_needle=None):
