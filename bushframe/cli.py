@@ -478,6 +478,12 @@ def main() -> None:
     except KeyboardInterrupt:
         err.print("interrupted")
         sys.exit(EXIT_INTERRUPT)
+    finally:
+        # the command has finished and said how (its exit code): a Ctrl-C now, while the interpreter shuts
+        # down (worker pools joined at exit), would only turn that code into "killed by SIGINT"
+        import signal  # noqa: PLC0415
+
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 if __name__ == "__main__":  # pragma: no cover
