@@ -10,7 +10,8 @@ import pytest
 from typer.testing import CliRunner
 
 from bushframe.cli import app
-from bushframe.compare import compare, cv_gap, information_criteria, rank, summarise_warnings, write_comparison
+from bushframe.compare import compare, cv_gap, information_criteria, rank, schedule, summarise_warnings, write_comparison
+from bushframe.compare.candidate import CandidateJob
 from bushframe.data import load_measured
 from bushframe.errors import InputError
 from bushframe.fit import static_stiffness
@@ -216,8 +217,9 @@ def test_compare_refuses_one_candidate_and_twins(tmp_path):
         compare([str(tmp_path / "gen.yaml"), str(tmp_path / "twin.yaml")], data, tmp_path / "o")
 
 
-def test_cli_compare_in_two_processes(tmp_path):
-    """The command with --jobs 2 on two candidates: same ranking file layout, exit 0."""
+def test_cli_compare_in_two_processes(tmp_path, case):
+    """The command with --jobs 2 on two candidates (fits and folds as tasks in two processes): the ranking and
+    the cross-validated errors of the in-process comparison of the same data."""
     paths, data = _make_case(tmp_path)
     res = CliRunner().invoke(app, ["compare", paths[0], paths[1], "--data", str(data), "--out",
                                    str(tmp_path / "cli"), "--jobs", "2", "--no-plot"])
@@ -227,6 +229,66 @@ def test_cli_compare_in_two_processes(tmp_path):
     assert json.loads((tmp_path / "cli" / "comparison.json").read_text())["backend"] == {"backend": "processes",
                                                                                            "jobs": 2}
     assert "gen" in res.output and "cv RMS" in res.output
+    serial = {r.model: r for r in case[1].ranking}
+    for row in rows:
+        assert float(row["cv_rms_percent"]) == pytest.approx(100 * serial[row["model"]].cv_rms_mean, abs=1e-4)
+        assert float(row["fit_rms_percent"]) == pytest.approx(100 * serial[row["model"]].fit_rms_all, abs=1e-4)
+
+
+class _DeferredExecutor:
+    """Records the tasks as submitted; finishes them one at a time, oldest first (workers of equal speed)."""
+
+    def __init__(self):
+        self.log, self.queue = [], []
+
+    def submit(self, fn, *args):
+        from concurrent.futures import Future  # noqa: PLC0415
+
+        fut = Future()
+        self.queue.append((fut, fn, args))
+        task = args[0].__name__ if fn is schedule.timed else fn.__name__
+        job = args[1] if fn is schedule.timed else args[0]
+        self.log.append((task, job if isinstance(job, tuple) else job.path))
+        return fut
+
+    def wait_first(self, futures):
+        fut, fn, args = self.queue.pop(0)
+        fut.set_result(fn(*args))
+        return [fut]
+
+
+def test_schedule_runs_folds_of_the_slowest_fit_first_and_every_task_once(monkeypatch):
+    """The task order of a parallel comparison (fits by free parameters, folds by their fit's time, write-ups
+    first), with the fitter replaced by stand-ins that say how long they took."""
+    fit_s = {"a": 1.0, "b": 9.0, "c": 4.0}
+    n_vary = {"a": 3, "b": 8, "c": 5}
+    monkeypatch.setattr(schedule, "_n_vary", lambda job: n_vary[job.path])
+    monkeypatch.setattr(schedule, "fit_candidate", lambda job: f"fit-{job.path}")
+    monkeypatch.setattr(schedule, "fold_jobs_of", lambda job, full: [(job.path, k) for k in range(2)])
+    monkeypatch.setattr(schedule, "_fold", lambda job: f"fold-{job[0]}{job[1]}")
+    monkeypatch.setattr(schedule, "finish_candidate",
+                        lambda job, full, folds, t_fit, t_folds: (job.path, full, list(folds), t_fit, t_folds))
+
+    def timed(fn, *args):
+        out = fn(*args)
+        return out, (fit_s[args[0].path] if fn is schedule.fit_candidate else 0.5)
+
+    monkeypatch.setattr(schedule, "timed", timed)
+    for name in ("fit_candidate", "_fold", "finish_candidate"):       # names for the log
+        getattr(schedule, name).__name__ = name
+    ex = _DeferredExecutor()
+    jobs = [CandidateJob(p, None, "out") for p in ("a", "b", "c")]
+    out = schedule.run_candidates(jobs, ex, slots=2)
+    assert [r[:3] for r in out] == [(p, f"fit-{p}", [f"fold-{p}0", f"fold-{p}1"]) for p in "abc"]
+    assert [r[3:] for r in out] == [(fit_s[p], 1.0) for p in "abc"]
+    assert ex.log[:2] == [("fit_candidate", "b"), ("fit_candidate", "c")]     # most free parameters first
+    # b's fit (9 s) finishes first: its folds come before the last fit, and before c's folds (4 s fit)
+    assert ex.log[2:4] == [("_fold", ("b", 0)), ("_fold", ("b", 1))]
+    order = [t for t in ex.log if t[0] != "finish_candidate"]
+    assert order.index(("_fold", ("c", 0))) < order.index(("_fold", ("a", 0)))
+    assert sorted(ex.log) == sorted(set(ex.log)) and len(ex.log) == 3 * 4          # every task once
+    finish_b = ex.log.index(("finish_candidate", "b"))
+    assert all(ex.log.index(("_fold", ("b", k))) < finish_b for k in range(2))
 
 
 @pytest.mark.slow

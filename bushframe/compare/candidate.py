@@ -27,7 +27,8 @@ import numpy as np
 
 from ..parameters import amplitude_key
 
-__all__ = ["CandidateJob", "CandidateResult", "evaluate_candidate", "information_criteria", "summarise_warnings"]
+__all__ = ["CandidateJob", "CandidateResult", "evaluate_candidate", "finish_candidate", "fit_candidate", "fold_jobs_of",
+           "information_criteria", "summarise_warnings"]
 
 
 @dataclass
@@ -94,7 +95,8 @@ class CandidateResult:
         Predictions of the left-out amplitudes (for the figures).
     cv_implementation : str
     elapsed_s : float
-        Wall time of this candidate [s].
+        Time of this candidate's tasks [s]: its fit, its folds and this write-up (in a parallel comparison
+        they run on any worker, interleaved with the other candidates').
     K0 : float
     success : bool
     """
@@ -179,17 +181,47 @@ def _fit_summary(res) -> tuple[list, list, list, list]:
     return bounds, poorly, held, warnings
 
 
-def evaluate_candidate(job: CandidateJob) -> CandidateResult:
-    """Fit, cross-validate and write one candidate (see the module docstring)."""
-    from ..fit import fit, rms_error, write_fit  # noqa: PLC0415
+def fit_candidate(job: CandidateJob):
+    """The candidate's fit to every amplitude (a :class:`~bushframe.fit.FitResult`; runs in a worker or here)."""
+    from ..fit import fit  # noqa: PLC0415
     from ..model import load_model  # noqa: PLC0415
-    from .folds import cross_validate_candidate  # noqa: PLC0415
+
+    return fit(load_model(job.path), job.data, **job.fit_kwargs)
+
+
+def fold_jobs_of(job: CandidateJob, full) -> list:
+    """The candidate's cross-validation folds as jobs of :func:`bushframe.fit.crossval.run_fold` (amplitude order),
+    each started from the fit to all amplitudes ``full``."""
+    from ..fit.crossval import fold_jobs  # noqa: PLC0415
+    from ..model import load_model  # noqa: PLC0415
+
+    return fold_jobs(load_model(job.path), job.data, full, job.fit_kwargs)
+
+
+def finish_candidate(job: CandidateJob, full, fold_fits: list, fit_seconds: float = 0.0,
+                     fold_seconds: float = 0.0) -> CandidateResult:
+    """Predict the left-out amplitudes, compute the criteria and warnings, write ``<out>/<model name>/``.
+
+    Parameters
+    ----------
+    job : CandidateJob
+    full : FitResult
+        :func:`fit_candidate`'s.
+    fold_fits : list
+        :func:`bushframe.fit.crossval.run_fold` of every job of :func:`fold_jobs_of`, in their order.
+    fit_seconds, fold_seconds : float
+        Time the fit and the folds took [s] (the cross-validation's ``elapsed_s`` is ``fold_seconds``; the
+        candidate's is their sum plus this step's own time).
+    """
+    from ..fit import rms_error, write_fit  # noqa: PLC0415
+    from ..fit.crossval import assemble  # noqa: PLC0415
+    from ..model import load_model  # noqa: PLC0415
+    from .folds import folds_of  # noqa: PLC0415
 
     t0 = time.perf_counter()
-    model = load_model(job.path)
-    data = job.data
-    full = fit(model, data, **job.fit_kwargs)
-    folds, cv = cross_validate_candidate(model, data, full, job.fit_kwargs)
+    model, data = load_model(job.path), job.data
+    cv = assemble(model, data, full, fold_fits, "fit", fold_seconds)
+    folds = folds_of(cv)
     ok = full.converged
     d = (full.K_model[ok] - full.K_meas[ok]) / full.K0
     n_free = sum(1 for p in full.parameters.values() if not getattr(p, "held", False))
@@ -208,5 +240,16 @@ def evaluate_candidate(job: CandidateJob) -> CandidateResult:
         fit_rms=dict(full.rms), fit_rms_all=rms_error(full.K_model[ok], full.K_meas[ok], full.K0) if ok.any()
         else math.nan, cv_rms=folds.prediction_rms, cv_rms_mean=folds.mean_prediction_rms(), aic=aic, bic=bic,
         bound_hits=bounds, poorly_determined=poorly, held=held, warnings=warnings, fit_warnings=fit_warnings,
-        folds=folds, cv_implementation=folds.implementation, elapsed_s=time.perf_counter() - t0, K0=full.K0,
-        success=bool(full.success))
+        folds=folds, cv_implementation=folds.implementation,
+        elapsed_s=fit_seconds + fold_seconds + time.perf_counter() - t0, K0=full.K0, success=bool(full.success))
+
+
+def evaluate_candidate(job: CandidateJob) -> CandidateResult:
+    """Fit, cross-validate and write one candidate in this process (see the module docstring)."""
+    from ..fit.crossval import run_fold  # noqa: PLC0415
+
+    t0 = time.perf_counter()
+    full = fit_candidate(job)
+    t1 = time.perf_counter()
+    fold_fits = [run_fold(j) for j in fold_jobs_of(job, full)]
+    return finish_candidate(job, full, fold_fits, t1 - t0, time.perf_counter() - t1)

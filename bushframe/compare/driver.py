@@ -7,9 +7,11 @@ of the prediction RMS (eq. 13 at an amplitude the fold never saw): the error
 to expect at an amplitude that was not measured. Fit error alone always
 rewards the bigger model; the prediction error does not.
 
-Candidates run one after the other (``jobs=1``), in ``jobs`` worker
-processes, or on a Dask cluster (``scheduler``: ``local`` or an address, the
-cluster of :class:`bushframe.design.backends.DaskBackend`).
+Candidates run in this process (``jobs=1``), in ``jobs`` worker processes,
+or on a Dask cluster (``scheduler``: ``local`` or an address, the cluster of
+:class:`bushframe.design.backends.DaskBackend`); in parallel, every
+candidate's fit and each of its folds is a task of its own
+(:mod:`bushframe.compare.schedule`).
 """
 from __future__ import annotations
 
@@ -19,7 +21,8 @@ import time
 from dataclasses import dataclass, field
 
 from ..errors import InputError
-from .candidate import CandidateJob, CandidateResult, evaluate_candidate
+from .candidate import CandidateJob, CandidateResult
+from .schedule import DaskExecutor, PoolExecutor, SerialExecutor, run_candidates
 
 __all__ = ["Comparison", "compare", "rank"]
 
@@ -92,7 +95,8 @@ def compare(paths: list, data, out_dir, *, jobs: int = 1, scheduler: str | None 
     out_dir : str or path-like
         Each candidate writes ``out_dir/<model name>/`` (fitted.yaml, fit.json, fit.png).
     jobs : int
-        Candidates evaluated at once (worker processes, or Dask workers of a local cluster).
+        Worker processes (or Dask workers of a local cluster): tasks (a candidate's fit, one of its folds,
+        its write-up) run at once.
     scheduler : str, optional
         ``local`` or a Dask scheduler address: run the candidates on Dask.
     method : str, optional
@@ -133,19 +137,19 @@ def _log_line(r: CandidateResult) -> str:
 
 
 def _run(jobs_list: list[CandidateJob], jobs: int, scheduler: str | None, log) -> tuple[list, dict]:
-    """Evaluate every job; (results in the order given, backend record)."""
+    """Evaluate every job (:func:`~bushframe.compare.schedule.run_candidates`); (results in the order given,
+    backend record)."""
+    def done(result):
+        log(_log_line(result))
+
     if scheduler:
         from ..design.backends import DaskBackend  # noqa: PLC0415
 
         backend = DaskBackend(scheduler, max(1, jobs), retries=1, key_prefix="bushframe-compare")
         try:
             client = backend.start()
-            futures = [client.submit(evaluate_candidate, j, pure=False) for j in jobs_list]
-            results = []
-            for fut in futures:
-                results.append(fut.result())
-                log(_log_line(results[-1]))
-            return results, backend.describe()
+            slots = max(1, sum(client.nthreads().values()) or jobs)          # every worker thread busy
+            return run_candidates(jobs_list, DaskExecutor(client), slots, done), backend.describe()
         finally:
             backend.close()
     if jobs > 1 and len(jobs_list) > 1:
@@ -153,16 +157,7 @@ def _run(jobs_list: list[CandidateJob], jobs: int, scheduler: str | None, log) -
         from concurrent.futures import ProcessPoolExecutor  # noqa: PLC0415
 
         ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-        workers = min(jobs, len(jobs_list))
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = [pool.submit(evaluate_candidate, j) for j in jobs_list]
-            results = []
-            for fut in futures:
-                results.append(fut.result())
-                log(_log_line(results[-1]))
-        return results, {"backend": "processes", "jobs": workers}
-    results = []
-    for j in jobs_list:
-        results.append(evaluate_candidate(j))
-        log(_log_line(results[-1]))
-    return results, {"backend": "serial", "jobs": 1}
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+            results = run_candidates(jobs_list, PoolExecutor(pool), jobs, done)
+        return results, {"backend": "processes", "jobs": jobs}
+    return run_candidates(jobs_list, SerialExecutor(), 1, done), {"backend": "serial", "jobs": 1}

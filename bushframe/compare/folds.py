@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Fold", "Folds", "cross_validate_candidate"]
+__all__ = ["Fold", "Folds", "cross_validate_candidate", "folds_of"]
 
 
 @dataclass
@@ -97,7 +97,12 @@ def cross_validate_candidate(model, data, full_fit, fit_kwargs: dict) -> tuple[F
     from ..fit.crossval import cross_validate  # noqa: PLC0415
 
     cv = cross_validate(model, data, full_fit=full_fit, start="fit", workers=1, **fit_kwargs)
+    return folds_of(cv), cv
+
+
+def folds_of(cv) -> Folds:
+    """What the ranking and the figures keep of a :class:`~bushframe.fit.crossval.CrossValidation`."""
     folds = {float(a): Fold(float(a), f.prediction_rms, np.asarray(f.frequency_hz), np.asarray(f.K_meas),
                             np.asarray(f.K_pred), dict(f.fit.rms), list(f.notes))
              for a, f in cv.folds.items()}
-    return Folds(folds, "bushframe.fit.crossval"), cv
+    return Folds(folds, "bushframe.fit.crossval")

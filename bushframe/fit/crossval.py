@@ -26,7 +26,7 @@ from ..parameters import amplitude_key
 from .evaluator import Evaluator
 from .result import FitResult, rms_error
 
-__all__ = ["CrossValidation", "CrossValidationFold", "cross_validate", "cv_figure_png"]
+__all__ = ["CrossValidation", "CrossValidationFold", "assemble", "cross_validate", "cv_figure_png", "fold_jobs", "run_fold"]
 
 
 @dataclass
@@ -177,22 +177,40 @@ def cross_validate(model, data, *, full_fit: FitResult | None = None, start: str
                          file=getattr(data, "source", None) or None)
     if start == "fit" and full_fit is None:
         full_fit = fit(model, data, log=log, **fit_kwargs)
-    jobs = [_fold_job(model, data, a, full_fit if start == "fit" else None, fit_kwargs) for a in amps]
+    jobs = fold_jobs(model, data, full_fit if start == "fit" else None, fit_kwargs)
     if workers > 1:
         from concurrent.futures import ProcessPoolExecutor  # noqa: PLC0415
 
         with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
-            fits = list(pool.map(_run_fold, jobs))
+            fits = list(pool.map(run_fold, jobs))
     else:
-        fits = [_run_fold(j) for j in jobs]
+        fits = [run_fold(j) for j in jobs]
+    return assemble(model, data, full_fit, fits, start, time.perf_counter() - t0, log)
+
+
+def fold_jobs(model, data, full_fit: FitResult | None, fit_kwargs: dict) -> list[tuple]:
+    """One picklable job per amplitude of ``data`` (in amplitude order) for :func:`run_fold`.
+
+    ``full_fit`` given: every fold starts from it (``start="fit"``); None: from the model file.
+    """
+    return [_fold_job(model, data, float(a), full_fit, fit_kwargs) for a in data.amplitudes()]
+
+
+def assemble(model, data, full_fit: FitResult | None, fits: list, start: str, elapsed_s: float,
+             log=None) -> CrossValidation:
+    """The :class:`CrossValidation` of the fold fits ``fits`` (:func:`run_fold`'s, in amplitude order).
+
+    Predicts every left-out amplitude by its fold's model.
+    """
+    log = log or (lambda msg: None)
     folds = {}
-    for a, (fold_fit, notes) in zip(amps, fits):
+    for a, (fold_fit, notes) in zip([float(a) for a in data.amplitudes()], fits):
         folds[a] = _predict(fold_fit, data, a, notes)
         log(f"  cross-validation: without {amplitude_key(a)} -> prediction RMS {_pct(folds[a].prediction_rms)}")
     method = full_fit.method if full_fit is not None else next(iter(folds.values())).fit.method
     K0 = full_fit.K0 if full_fit is not None else next(iter(folds.values())).fit.K0
     return CrossValidation(model.name, method, K0, folds, dict(full_fit.rms) if full_fit is not None else None,
-                           start, time.perf_counter() - t0)
+                           start, elapsed_s)
 
 
 def _fold_job(model, data, a: float, full_fit, fit_kwargs) -> tuple:
@@ -214,7 +232,8 @@ def _fold_job(model, data, a: float, full_fit, fit_kwargs) -> tuple:
     return start, fold_data, kwargs
 
 
-def _run_fold(job) -> tuple:
+def run_fold(job) -> tuple:
+    """Fit one fold (a job of :func:`fold_jobs`): ``(FitResult, notes)``; runs in a worker process or here."""
     from .driver import fit  # noqa: PLC0415
 
     start, fold_data, kwargs = job
