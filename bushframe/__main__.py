@@ -1,4 +1,4 @@
-"""``python -m bushframe`` runs the command line."""
-from .cli import main
+"""``python -m bushframe`` runs the command line (as the ``bushframe`` console script does)."""
+from .launch import main
 
 main()

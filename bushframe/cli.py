@@ -149,7 +149,7 @@ def run(
     from .plot_worker import PlotWorker  # noqa: PLC0415
 
     # the plot's worker process imports matplotlib while this one loads the model and solves
-    with (PlotWorker() if not no_plot else contextlib.nullcontext()) as worker:
+    with (PlotWorker.take() if not no_plot else contextlib.nullcontext()) as worker:
         from .output import clear_partial  # noqa: PLC0415
 
         with guard(verbose):

@@ -16,6 +16,11 @@ that the drawing overlaps with writing the other outputs); the worker writes
 exits. While it waits, the worker draws a small figure once, which loads
 the fonts. A worker whose parent disappears sees its stdin close and exits.
 ``BUSHFRAME_PLOT_WORKER=0`` disables the worker.
+
+The console script starts the worker before it even imports the command line
+(:func:`start_early`, from :mod:`bushframe.launch`, for a ``run`` that will
+draw): the worker's matplotlib import then overlaps with the command's own
+imports too, and ``run`` takes that worker (:meth:`PlotWorker.take`).
 """
 from __future__ import annotations
 
@@ -24,7 +29,10 @@ import pickle
 import subprocess
 import sys
 
-__all__ = ["PlotWorker", "plot_request"]
+__all__ = ["PlotWorker", "plot_request", "start_early"]
+
+#: the worker started by :func:`start_early`, until ``run`` takes it
+_early = None
 
 
 def plot_request(res, data=None, title=None) -> dict:
@@ -57,6 +65,13 @@ class PlotWorker:
                                          start_new_session=False)
         except OSError:
             self.proc = None
+
+    @classmethod
+    def take(cls) -> "PlotWorker":
+        """The worker :func:`start_early` started (once), else a new one."""
+        global _early
+        worker, _early = _early, None
+        return worker if worker is not None and worker.proc is not None and worker.proc.poll() is None else cls()
 
     def submit(self, res, data=None, title=None) -> None:
         """Hand the worker the curves to draw (it starts drawing at once); :meth:`png` collects the figure."""
@@ -109,6 +124,17 @@ class PlotWorker:
         return False
 
 
+def start_early(argv: list[str]) -> None:
+    """Start the plot's worker now if ``argv`` (the arguments after ``bushframe``) is a ``run`` that draws.
+
+    Any other command, ``--no-plot`` or ``--help`` starts nothing. A worker
+    nobody takes sees its stdin close when this process exits, and exits.
+    """
+    global _early
+    if _early is None and argv[:1] == ["run"] and not {"--no-plot", "--help", "-h"} & set(argv[1:]):
+        _early = PlotWorker()
+
+
 class _Curves:
     """The curves of a request, with the attributes :func:`~bushframe.plotting.stiffness_figure` reads."""
 
@@ -129,20 +155,39 @@ class _Data:
         self.amplitude_pp_m, self.frequency_hz, self.K = d["amplitude_pp_m"], d["frequency_hz"], d["K"]
 
 
-def _warm_up() -> None:
-    """Draw a tiny figure with text once: loads the fonts and the renderer before the real request."""
-    import io  # noqa: PLC0415
+def prepared_figure():
+    """The empty figure of a plot with a THD panel, drawn once with stand-in curves, then emptied.
 
-    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415
-    from matplotlib.figure import Figure  # noqa: PLC0415
+    Drawing it makes the tick objects, fonts and text caches; the request's
+    curves are drawn into it (:func:`~bushframe.plotting.fill_stiffness_figure`),
+    which gives the same PNG as a new figure in half the time.
+    """
+    from .plotting import figure_png, stiffness_axes  # noqa: PLC0415
 
-    fig = Figure(figsize=(1, 1))
-    ax = fig.subplots()
-    ax.plot([0, 1], [0, 1], label="x")
-    ax.set_xlabel("f [Hz]")
-    ax.legend()
-    FigureCanvasAgg(fig)
-    fig.savefig(io.BytesIO(), format="png", dpi=20)
+    fig = stiffness_axes(True)
+    for ax in fig.axes:
+        ax.plot([1.0, 50.0], [0.0, 1.0], label="x")
+    fig.axes[0].legend(fontsize=8)
+    figure_png(fig)
+    for ax in fig.axes:
+        for line in list(ax.lines):
+            line.remove()
+    fig.axes[0].get_legend().remove()
+    return fig
+
+
+def draw_request(req: dict, fig=None) -> bytes:
+    """The PNG of a request (:func:`plot_request`), into ``fig`` (:func:`prepared_figure`) when it fits."""
+    import numpy as np  # noqa: PLC0415
+
+    from .plotting import figure_png, fill_stiffness_figure, stiffness_figure_png  # noqa: PLC0415
+
+    data = _Data(req["data"]) if req.get("data") is not None else None
+    curves = _Curves(req)
+    thd = curves.thd_percent
+    if fig is None or thd is None:
+        return stiffness_figure_png(curves, data=data, title=req.get("title"))
+    return figure_png(fill_stiffness_figure(fig, curves, np.asarray(thd, dtype=float), data, req.get("title")))
 
 
 def _main() -> int:  # pragma: no cover - runs in the worker process (covered by the CLI tests)
@@ -156,15 +201,11 @@ def _main() -> int:  # pragma: no cover - runs in the worker process (covered by
 
         for name in ("matplotlib.figure", "matplotlib.backends.backend_agg"):   # the point: while the parent solves
             importlib.import_module(name)
-        from .plotting import stiffness_figure_png  # noqa: PLC0415
-        _warm_up()
+        fig = prepared_figure()
         raw = sys.stdin.buffer.read()
         if not raw:
             return 0                       # the parent went away, or drew the figure itself
-        req = pickle.loads(raw)
-        data = _Data(req["data"]) if req.get("data") is not None else None
-        png = stiffness_figure_png(_Curves(req), data=data, title=req.get("title"))
-        sys.stdout.buffer.write(b"OK" + png)
+        sys.stdout.buffer.write(b"OK" + draw_request(pickle.loads(raw), fig))
     except Exception as exc:  # noqa: BLE001 - reported to the parent, which then draws itself
         sys.stdout.buffer.write(b"ER" + str(exc).encode("utf-8", "replace"))
         return 1

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["stiffness_figure", "stiffness_figure_png", "Curves", "load_curves", "thd_of", "THD_PANEL_MIN"]
+__all__ = ["stiffness_figure", "stiffness_figure_png", "stiffness_axes", "fill_stiffness_figure", "figure_png", "Curves",
+           "load_curves", "thd_of", "THD_PANEL_MIN"]
 
 #: figure size [in] and the margins of the two stacked axes (fixed: no layout pass at draw time)
 _FIGSIZE = (7.5, 7.0)
@@ -55,14 +56,33 @@ def stiffness_figure(res, data=None, title: str | None = None):
     data : MeasuredData, optional
         Measured points to overlay (crosses, same colour per amplitude).
     """
-    import matplotlib  # noqa: PLC0415 - on demand (see the module docstring)
-    from matplotlib.figure import Figure  # noqa: PLC0415
-
     thd = thd_of(res)
-    fig = Figure(figsize=_FIGSIZE if thd is None else _FIGSIZE_THD)
-    axes = fig.subplots(2 if thd is None else 3, 1, sharex=True)
+    return fill_stiffness_figure(stiffness_axes(thd is not None), res, thd, data, title)
+
+
+def stiffness_axes(with_thd: bool):
+    """The empty figure of :func:`stiffness_figure`: its stacked axes, labels and grids, no curves."""
+    from matplotlib.figure import Figure  # noqa: PLC0415 - on demand (see the module docstring)
+
+    fig = Figure(figsize=_FIGSIZE_THD if with_thd else _FIGSIZE)
+    axes = fig.subplots(3 if with_thd else 2, 1, sharex=True)
+    fig.subplots_adjust(**(_MARGINS_THD if with_thd else _MARGINS))
+    axes[0].set_ylabel("|K| [N/mm]")
+    axes[1].set_ylabel("loss angle [deg]")
+    if with_thd:
+        axes[2].set_ylabel("THD of F_T, k = 2..5 [%]")
+    axes[-1].set_xlabel("frequency [Hz]")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    return fig
+
+
+def fill_stiffness_figure(fig, res, thd, data=None, title: str | None = None):
+    """Draw the curves of ``res`` (and ``thd``, the THD per row or None) into :func:`stiffness_axes`' figure."""
+    import matplotlib  # noqa: PLC0415
+
+    axes = fig.axes
     ax1, ax2 = axes[0], axes[1]
-    fig.subplots_adjust(**(_MARGINS if thd is None else _MARGINS_THD))
     amps = np.unique(res.amplitude_pp_m)
     colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
     for j, a in enumerate(amps):
@@ -84,27 +104,27 @@ def stiffness_figure(res, data=None, title: str | None = None):
                 ax1.plot(data.frequency_hz[sel_d], np.abs(data.K[sel_d]) / 1e3, "x", color=c, ms=4,
                          label=f"measured, {a * 1e3:g} mm")
                 ax2.plot(data.frequency_hz[sel_d], np.degrees(np.angle(data.K[sel_d])), "x", color=c, ms=4)
-    ax1.set_ylabel("|K| [N/mm]")
-    ax2.set_ylabel("loss angle [deg]")
-    if thd is not None:
-        axes[2].set_ylabel("THD of F_T, k = 2..5 [%]")
-    axes[-1].set_xlabel("frequency [Hz]")
     for ax in axes:
-        ax.grid(True, alpha=0.3)
+        ax.relim()
+        ax.autoscale_view()
     ax1.legend(fontsize=8, ncol=2)
     ax1.set_title(title or f"Dynamic stiffness of model {res.model}" + (f" ({res.method})" if res.method else ""))
     return fig
 
 
-def stiffness_figure_png(res, data=None, title: str | None = None) -> bytes:
-    """:func:`stiffness_figure` rendered to PNG bytes."""
+def figure_png(fig) -> bytes:
+    """PNG bytes of a figure of this module (Agg canvas, the resolution of every stiffness plot)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415
 
-    fig = stiffness_figure(res, data, title)
     FigureCanvasAgg(fig)                   # the figure draws on an Agg canvas (no pyplot, no GUI backend)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     return buf.getvalue()
+
+
+def stiffness_figure_png(res, data=None, title: str | None = None) -> bytes:
+    """:func:`stiffness_figure` rendered to PNG bytes."""
+    return figure_png(stiffness_figure(res, data, title))
 
 
 @dataclass
