@@ -465,3 +465,25 @@ def test_element_diagnostics_are_those_of_the_reported_solution():
         ev = hb.evaluate(rows, Zb[None], Yb[None], H, jac=True)
         v = hb.element_signals(ev)[i]["v"]
         assert got[b] == pytest.approx(np.max(np.abs(sigma[b] * v)), rel=1e-12)
+
+
+def test_the_harmonics_limit_is_a_level_of_the_ladder():
+    """max_harmonics = 128 is reached (not only 80 = 5 x 2^4): rows that need more than 80 harmonics at
+    k_tol = 1e-7 converge at 128 and agree with a solve allowed 256; a row that does not settle there says
+    between which levels K changed. A limit less than 1.5 times the last level is not used as a level."""
+    model = load_model(MODEL_DEFS / "IV-1.yaml")
+    amps, freqs = np.array([0.1e-3, 0.5e-3, 0.5e-3]), np.array([13.0, 9.0, 12.0])
+    tight = HBSettings(k_tol=1e-7, max_harmonics=128)
+    res = [run(model, np.array([a]), np.array([f]), "hb", tight) for a, f in zip(amps, freqs)]
+    wide = [run(model, np.array([a]), np.array([f]), "hb", tight.replace(max_harmonics=256))
+            for a, f in zip(amps[:2], freqs[:2])]
+    for r, w in zip(res[:2], wide):
+        assert r.converged[0] and r.diagnostics["harmonics"][0] == 128
+        assert w.converged[0] and w.diagnostics["harmonics"][0] == 160
+        assert abs(r.K[0] / w.K[0] - 1) < 1e-7
+    assert not res[2].converged[0]
+    assert "within max_harmonics = 128 (harmonics: K changed by" in res[2].reasons()[0]
+    assert "between H = 80 and 128" in res[2].reasons()[0]
+    near = run(model, amps[:1], freqs[:1], "hb", tight.replace(max_harmonics=100))   # 100 < 1.5 x 80
+    assert not near.converged[0] and near.diagnostics["harmonics"][0] == 80
+    assert "within max_harmonics = 100" in near.reasons()[0] and "between H = 40 and 80" in near.reasons()[0]

@@ -6,7 +6,9 @@ change of ``K`` below ``k_tol`` resolves both at once, which is the common
 case: two levels per row), later ones refine ``M`` or ``H`` alone where
 ``K`` still moves (:func:`_next_refinement`). Each finer level starts from
 the coarser solution embedded there, so Newton takes about two iterations
-there. All bookkeeping is done on whole groups of rows with array
+there. A refinement that would pass ``max_harmonics`` or ``max_samples``
+goes to the limit itself (the last level of a row may be less than a
+doubling). All bookkeeping is done on whole groups of rows with array
 operations.
 """
 from __future__ import annotations
@@ -80,10 +82,11 @@ class _Ladder:
     K_out, K_last, conv, Hused, Mused, resid, reason, ratio, kchange, iters, pmin
         The reported values (see :class:`~bushframe.solvers.base.SteadyState` and the diagnostics of
         :class:`~bushframe.solvers.hb.HarmonicBalanceSolver`); ``code`` the :class:`Reason` per row.
-    refined, kind, mres, hres, dk_M, dk_H
+    refined, kind, mres, hres, dk_M, dk_H, fromH, fromM
         Ladder state: a refinement was made; the refinement that led to the
         current level; the last change of ``K`` under M / H below ``k_tol``;
-        the last relative changes of ``K`` under each.
+        the last relative changes of ``K`` under each; the ``H`` (``M``) the last
+        refinement of the harmonics (instants) came from.
     """
 
     def __init__(self, settings: HBSettings, B: int, first_level, last_level, Z0, Y0, start: HBStart | None,
@@ -122,6 +125,8 @@ class _Ladder:
         self.hres = np.zeros(B, dtype=bool)
         self.dk_M = np.full(B, np.nan)
         self.dk_H = np.full(B, np.nan)
+        self.fromH = np.full(B, H0)
+        self.fromM = np.full(B, M0)
         self.finished = np.zeros(B, dtype=bool)
         # warm-started rows: Newton from the given state at the given (H, M)
         self.warm = np.zeros(B, dtype=bool)
@@ -224,8 +229,14 @@ class _Ladder:
     def _move(self, rows, kind) -> None:
         """Rows to their next level, their solutions embedded there; beyond the limits: unresolved."""
         H, M = self.lvH[rows], self.lvM[rows]
-        H2, M2 = _refined_level(kind, H, M, int(self.settings.samples_per_harmonic))
-        over = (H2 > self.Hmax) | (M2 > self.Mmax)
+        spm = int(self.settings.samples_per_harmonic)
+        H2, M2 = _refined_level(kind, H, M, spm)
+        # a row below a limit that doubling would pass goes to the limit itself (max_harmonics = 128 is a
+        # level, not only 80 after 5, 10, 20, 40): its change of K from there is the check, as after doubling
+        # (at least 1.5 times the level it comes from, so that the change stays an estimate of the error)
+        H2 = np.where((H2 > self.Hmax) & (2 * self.Hmax >= 3 * H), self.Hmax, H2)
+        M2 = np.where((M2 > self.Mmax) & (2 * self.Mmax >= 3 * M), self.Mmax, M2)
+        over = (H2 > self.Hmax) | (M2 > self.Mmax) | (M2 < np.maximum(spm * H2, 2 * H2 + 2))
         for q in np.flatnonzero(over):
             b = rows[q]
             self.reason[b] = self._unresolved(b, kind[q], H[q], M[q], H2[q])
@@ -236,6 +247,8 @@ class _Ladder:
         if not len(rows):
             return
         self.kind[rows] = kind
+        self.fromH[rows] = np.where(H2 != H, H, self.fromH[rows])       # the last change of H (of M) came from
+        self.fromM[rows] = np.where(M2 != M, M, self.fromM[rows])
         self.lvH[rows], self.lvM[rows] = H2, M2
         self.refined[rows] = True
         for key in set(zip(H.tolist(), M.tolist(), H2.tolist(), M2.tolist())):
@@ -279,11 +292,11 @@ class _Ladder:
         """Why row ``b`` stops unresolved: the refinement ``kind`` beyond ``(H, M)`` would exceed a limit."""
         Hmax = self.Hmax
         if kind == REFINE_M:
-            what = f"instants: K changed by {self.dk_M[b]:.2g} (relative) between M = {M // 2} and {M}"
+            what = f"instants: K changed by {self.dk_M[b]:.2g} (relative) between M = {self.fromM[b]} and {M}"
         elif kind == REFINE_BOTH:
             what = "harmonics and instants: no check possible"
         elif np.isfinite(self.dk_H[b]):
-            what = f"harmonics: K changed by {self.dk_H[b]:.2g} (relative) between H = {H // 2} and {H}"
+            what = f"harmonics: K changed by {self.dk_H[b]:.2g} (relative) between H = {self.fromH[b]} and {H}"
         else:
             what = "harmonics: no check possible"
         lim = f"max_harmonics = {Hmax}" if H2 > Hmax else f"max_samples = {self.Mmax}"
