@@ -15,9 +15,10 @@ __all__ = ["main"]
 
 def main() -> None:
     """Console-script entry point (``[project.scripts]``)."""
-    from .plot_worker import start_early  # noqa: PLC0415 - light: os, pickle, subprocess
+    if sys.argv[1:2] == ["run"]:                 # only run draws a plot: other commands import nothing here
+        from .plot_worker import start_early  # noqa: PLC0415 - light: os, pickle, subprocess
 
-    start_early(sys.argv[1:])
+        start_early(sys.argv[1:])
     from .cli import main as cli_main  # noqa: PLC0415
 
     cli_main()

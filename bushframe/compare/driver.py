@@ -133,7 +133,7 @@ def compare(paths: list, data, out_dir, *, jobs: int = 1, scheduler: str | None 
 def _log_line(r: CandidateResult) -> str:
     cv = "-" if r.cv_rms_mean is None else f"{100 * r.cv_rms_mean:.2f} %"
     return (f"  {r.model}: fit RMS {100 * r.fit_rms_all:.2f} %, cross-validated RMS {cv}, {r.n_free} free, "
-            f"{r.elapsed_s:.1f} s")
+            f"{r.elapsed_s:.1f} s in its tasks")
 
 
 def _run(jobs_list: list[CandidateJob], jobs: int, scheduler: str | None, log) -> tuple[list, dict]:

@@ -14,7 +14,7 @@
   see :mod:`bushframe.compare.candidate` for the formulas;
 * ``bound_hits``, ``poorly_determined``, ``held``, ``physical_warnings``,
   ``fit_warnings``: ``" | "``-separated texts ("" when none);
-* ``elapsed_s``.
+* ``elapsed_s``: time of the candidate's tasks (its fit, folds and write-up) [s].
 """
 from __future__ import annotations
 
