@@ -25,8 +25,9 @@ The target case is model IV-1 (cubic chamber springs, tanh friction with
 
 Checks, each against a reference computed in the same test (session fixtures): K of every
 HB result against the yardstick resolved to convergence (``H = 128``, ``M = 4096``; quick mode
-``H = 48``, ``M = 768``, 1.0e-6 from the former) within the requested ``k_tol`` (the documented error
-is about half of it: 5.4e-4 at 1e-3, README); the yardstick at ``H = 11`` within 5e-4 (as the
+``H = 48``, ``M = 768``, 1.0e-6 from the former) within ``K_TOL_FACTOR`` times the requested ``k_tol``
+(``k_tol`` bounds the change of K between the last two levels, an estimate of the error: measured
+3.8e-4 at 1e-3, 1.17e-4 at 1e-4, 5.7e-6 at 1e-5); the yardstick at ``H = 11`` within 5e-4 (as the
 generic solver at its default); the growth rows and the parts against the converged yardstick of the
 same (perturbed) rows, sampled to at most ``REF_ROWS`` rows; one Newton solve at fixed ``(H, M)``
 against the yardstick at the same ``(H, M)`` (the same discretised equations, within
@@ -64,6 +65,11 @@ __all__ = ["run_hb", "summarize", "yardstick_K"]
 
 #: harmonics and instants of the converged yardstick (quick mode: 1.0e-6 from H = 128, M = 4096)
 REF_H, REF_M = full_or_quick((128, 4096), (48, 768))
+#: K's error against the converged reference, relative to k_tol, that the default-sweep checks allow: k_tol
+#: bounds the change between the last two levels, which estimates the error (the largest measured, 1.17 k_tol,
+#: is the row 0.1 mm, 17 Hz at k_tol = 1e-4: a change of 9.9e-5 from H = 5 to 10, an error of 1.17e-4)
+K_TOL_FACTOR = 1.5
+
 #: generic HB at k_tol = 1e-7 against that yardstick, on the rows it resolves
 REF_AGREE = full_or_quick(1e-6, 3e-6)
 #: rows of a large batch checked against the converged yardstick (evenly spread)
@@ -269,7 +275,7 @@ def test_iv1_default_sweep(benchmark, batch, iv1_reference, k_tol):
     r = run_hb(benchmark, asm, prep, f, a, HBSettings(k_tol=k_tol), rounds=3)
     assert r.converged.all()
     assert np.all(r.diagnostics["k_change"] < k_tol)
-    _check(benchmark, r.K, iv1_reference["K"], k_tol, "converged")
+    _check(benchmark, r.K, iv1_reference["K"], K_TOL_FACTOR * k_tol, "converged")
 
 
 def test_linear_ii_default_sweep(benchmark, batch):

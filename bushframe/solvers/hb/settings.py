@@ -24,8 +24,10 @@ class HBSettings(SolverSettings):
         Largest ``H``.
     k_tol : float
         Relative change of ``K`` between consecutive refinements (of ``H`` or
-        of ``M``) below which a row is resolved [-]. The default 1e-3 gives
-        K to about 5e-4 (IV-1 sweep: 0.4 s); 1e-5 gives about 6e-6 (1.7 s).
+        of ``M``) below which a row is resolved [-]: an estimate of K's
+        error, not a bound. IV-1's default sweep against a converged
+        reference: largest error 3.8e-4 at the default 1e-3 (0.15 s CPU),
+        1.2e-4 at 1e-4 (0.54 s), 5.7e-6 at 1e-5 (1.2 s).
     newton_tol : float
         Newton stops when the estimated error of the unknowns, relative to
         each variable's oscillation amplitude, is below this [-].
