@@ -25,9 +25,10 @@ def compare_command(
     data: Path = typer.Option(..., "--data", help="measured dynamic stiffness CSV at two amplitudes or more (or "
                                                   "the shipped example measured_dynamic_stiffness.csv)"),
     out_dir: Path = typer.Option(Path("compare-out"), "--out", help="output folder"),
-    jobs: int = typer.Option(1, "--jobs", "-j", help="candidates evaluated at once in worker processes "
-                                                     "(0 = one per core)"),
-    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="run the candidates on Dask: 'local' "
+    jobs: int = typer.Option(1, "--jobs", "-j", help="worker processes: the candidates' fits and "
+                                                     "cross-validation folds run as separate tasks, this "
+                                                     "many at once (0 = one per core)"),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="run the tasks on Dask: 'local' "
                                                                       "(a local cluster of --jobs workers) or a "
                                                                       "scheduler address tcp://host:8786"),
     method: Optional[str] = typer.Option(None, help="one solver for every candidate (default: each model's "
