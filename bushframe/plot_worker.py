@@ -15,7 +15,8 @@ that the drawing overlaps with writing the other outputs); the worker writes
 ``b"OK"`` plus the PNG bytes (or ``b"ER"`` plus a message) to stdout and
 exits. While it waits, the worker draws a small figure once, which loads
 the fonts. A worker whose parent disappears sees its stdin close and exits.
-``BUSHFRAME_PLOT_WORKER=0`` disables the worker.
+``BUSHFRAME_PLOT_WORKER=0`` disables the worker, and so does a process
+restricted to one CPU (nothing would run in parallel).
 
 The console script starts the worker before it even imports the command line
 (:func:`start_early`, from :mod:`bushframe.launch`, for a ``run`` that will
@@ -57,8 +58,8 @@ class PlotWorker:
     def __init__(self):
         self.proc = None
         self._request = None
-        if os.environ.get("BUSHFRAME_PLOT_WORKER", "1") == "0":
-            return
+        if os.environ.get("BUSHFRAME_PLOT_WORKER", "1") == "0" or _cpus() < 2:
+            return                         # one CPU: a second process only adds its start-up to the command
         try:
             self.proc = subprocess.Popen([sys.executable, "-m", "bushframe.plot_worker"], stdin=subprocess.PIPE,
                                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
@@ -122,6 +123,14 @@ class PlotWorker:
     def __exit__(self, *exc):
         self.close()
         return False
+
+
+def _cpus() -> int:
+    """CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def start_early(argv: list[str]) -> None:

@@ -59,6 +59,7 @@ class _FakeProc:
                                          (["run", "--help"], False), (["fit", "IV-1"], False), ([], False)])
 def test_start_early_only_for_a_run_that_draws(monkeypatch, argv, starts):
     monkeypatch.setattr(plot_worker.subprocess, "Popen", _FakeProc)
+    monkeypatch.setattr(plot_worker, "_cpus", lambda: 2)
     monkeypatch.setattr(plot_worker, "_early", None)
     monkeypatch.delenv("BUSHFRAME_PLOT_WORKER", raising=False)
     _FakeProc.started = []
@@ -74,8 +75,20 @@ def test_start_early_only_for_a_run_that_draws(monkeypatch, argv, starts):
     again.close()
 
 
+def test_no_worker_on_one_cpu(monkeypatch):
+    """Restricted to one CPU the figure is drawn in-process (a worker would only add its start-up)."""
+    monkeypatch.setattr(plot_worker.subprocess, "Popen", _FakeProc)
+    monkeypatch.setattr(plot_worker, "_cpus", lambda: 1)
+    monkeypatch.delenv("BUSHFRAME_PLOT_WORKER", raising=False)
+    _FakeProc.started = []
+    assert PlotWorker().proc is None and _FakeProc.started == []
+    monkeypatch.setattr(plot_worker, "_cpus", lambda: 2)
+    assert PlotWorker().proc is not None and len(_FakeProc.started) == 1
+
+
 def test_a_dead_early_worker_is_replaced(monkeypatch):
     monkeypatch.setattr(plot_worker.subprocess, "Popen", _FakeProc)
+    monkeypatch.setattr(plot_worker, "_cpus", lambda: 2)
     monkeypatch.setattr(plot_worker, "_early", None)
     monkeypatch.delenv("BUSHFRAME_PLOT_WORKER", raising=False)
     start_early(["run", "IV-1"])
@@ -85,6 +98,8 @@ def test_a_dead_early_worker_is_replaced(monkeypatch):
 
 def test_the_worker_process_draws_the_in_process_png():
     """A real worker (matplotlib imported there): the PNG the command writes equals the in-process drawing."""
+    if plot_worker._cpus() < 2:
+        pytest.skip("one CPU: bushframe draws in-process, no worker starts")
     req = _request(True, True)
     with PlotWorker() as worker:
         assert worker.proc is not None
