@@ -66,7 +66,16 @@ SELECTIONS = (
                  "or impedance_formula or cubic_spring'"),
     ("bushframe/assembler/", "tests/test_assembler.py tests/test_equations.py tests/test_contract.py "
                              "-k 'test_assembler or test_equations or pumping_area'"),
-    ("bushframe/gl", "tests/test_gl.py tests/test_gl_memory.py"),
+    # the weights: the tests of the weights and of whole-signal derivatives (the engines' tests add seconds
+    # per mutant and check the weights only through the engines)
+    ("bushframe/gl/weights.py", "tests/test_gl.py tests/test_gl_memory.py tests/test_gl_mutation_kills.py "
+                                "-k 'weights or power_law or caputo or sin_ or symbol or derivative or periodic "
+                                "or bad_arguments'"),
+    ("bushframe/gl", "tests/test_gl.py tests/test_gl_memory.py tests/test_gl_mutation_kills.py"),
+    # the residual: the HB tests but the two that repeat the solve of others at a larger size (3.2 s and 0.7 s
+    # of the 7 s per mutant)
+    ("bushframe/solvers/hb/residual.py", "tests/test_hb.py tests/test_hb_residual.py "
+                                         "-k 'not IV1_agrees_with_rk4gl and not batch_is_solved_in_parts'"),
     ("bushframe/solvers/hb/", "tests/test_hb.py"),
 )
 
@@ -153,8 +162,41 @@ def _results(db_path: Path) -> list[dict]:
     return out
 
 
+def _stem(module: Path) -> str:
+    return re.sub(r"[^\w.-]", "_", module.as_posix())
+
+
+def _carry_over(old_db: Path, new_db: Path) -> int:
+    """Copy the outcomes other than *survived* of ``old_db`` into ``new_db``; returns how many.
+
+    The mutants are matched by operator, occurrence and position (the mutated module must be unchanged).
+    A mutant killed by a selection stays killed by any selection that contains it, so only the survivors
+    and the mutants ``old_db`` never ran are tested again.
+    """
+    from cosmic_ray.work_db import WorkDB, use_db  # noqa: PLC0415 - only with the optional extra
+
+    if not old_db.is_file():
+        raise SystemExit(f"--retest: no session database {old_db}")
+
+    def key(item):
+        m = item.mutations[0]
+        return m.operator_name, m.occurrence, tuple(m.start_pos), tuple(m.end_pos)
+
+    with use_db(str(old_db), WorkDB.Mode.open) as db:
+        old = {key(item): result for item, result in db.completed_work_items
+               if (result.test_outcome.value if result.test_outcome else result.worker_outcome.value)
+               != "survived"}
+    n = 0
+    with use_db(str(new_db), WorkDB.Mode.open) as db:
+        for item in list(db.pending_work_items):
+            if key(item) in old:
+                db.set_result(item.job_id, old[key(item)])
+                n += 1
+    return n
+
+
 def mutate_module(module: Path, tests: str | None, timeout: float | None, out_dir: Path,
-                  rev: str | None = None) -> dict:
+                  rev: str | None = None, retest: Path | None = None) -> dict:
     """Run cosmic-ray on one module in a scratch copy; returns its summary (and writes the survivors)."""
     scratch = _scratch_copy(rev)
     try:
@@ -174,11 +216,18 @@ def mutate_module(module: Path, tests: str | None, timeout: float | None, out_di
                        "[cosmic-ray.distributor]\nname = \"local\"\n\n"
                        "[cosmic-ray.filters.operators-filter]\n"
                        f"exclude-operators = {json.dumps(list(EXCLUDED_OPERATORS))}\n", encoding="utf-8")
-        db = scratch / "session.sqlite"
+        # the session database is kept in out_dir: an interrupted run's results can be read from it (and
+        # --retest reads it)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        db = out_dir / f"{_stem(module)}.session.sqlite"
+        db.unlink(missing_ok=True)
         cr = [str(Path(sys.executable).parent / "cosmic-ray")]
         subprocess.run(cr + ["init", str(cfg), str(db)], cwd=scratch, env=env, check=True, capture_output=True)
         subprocess.run([str(Path(sys.executable).parent / "cr-filter-operators"), str(db), str(cfg)], cwd=scratch,
                        env=env, check=True, capture_output=True)
+        if retest:
+            carried = _carry_over(retest / db.name, db)
+            print(f"{module}: {carried} mutants keep their outcome of {retest}", file=sys.stderr)
         t0 = time.monotonic()
         subprocess.run(cr + ["exec", str(cfg), str(db)], cwd=scratch, env=env, check=True, capture_output=True)
         elapsed = time.monotonic() - t0
@@ -194,7 +243,7 @@ def _summarise(module: Path, command: str, results: list[dict], baseline_s, elap
     tested = counts["killed"] + counts["survived"]
     survivors = [r for r in results if r["outcome"] == "survived"]
     out_dir.mkdir(parents=True, exist_ok=True)
-    stem = re.sub(r"[^\w.-]", "_", module.as_posix())
+    stem = _stem(module)
     lines = [f"# Surviving mutants of {module.as_posix()}\n", f"tests: `{command}`\n"]
     for r in sorted(survivors, key=lambda r: r["line"]):
         lines.append(f"\n## line {r['line']}: {r['operator']} #{r['occurrence']}\n\n```diff\n{r['diff']}\n```\n")
@@ -233,19 +282,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, help="seconds per mutant's test run (default: 4x the baseline)")
     ap.add_argument("--out", default="out/mutation", help="folder of summary.json and the survivors' diffs")
     ap.add_argument("--rev", help="mutate the files as committed in this git revision (default: the working tree)")
+    ap.add_argument("--retest", help="the --out folder of an earlier run of the same modules: only its survivors "
+                                     "(and the mutants it did not reach) are tested again, the others keep "
+                                     "their outcome")
     args = ap.parse_args(argv)
     modules = _expand(args.modules)
     if not modules:
         return 2
     out_dir = (ROOT / args.out).resolve()
+    retest = (ROOT / args.retest).resolve() if args.retest else None
     t0 = time.monotonic()
     if args.jobs > 1:
         from concurrent.futures import ThreadPoolExecutor  # noqa: PLC0415 - each job is a subprocess tree
 
         with ThreadPoolExecutor(args.jobs) as pool:
-            rows = list(pool.map(lambda m: mutate_module(m, args.tests, args.timeout, out_dir, args.rev), modules))
+            rows = list(pool.map(lambda m: mutate_module(m, args.tests, args.timeout, out_dir, args.rev, retest), modules))
     else:
-        rows = [mutate_module(m, args.tests, args.timeout, out_dir, args.rev) for m in modules]
+        rows = [mutate_module(m, args.tests, args.timeout, out_dir, args.rev, retest) for m in modules]
     (out_dir / "summary.json").write_text(json.dumps(rows, indent=1) + "\n", encoding="utf-8")
     print(_table(rows))
     print(f"\nwall time {(time.monotonic() - t0) / 60:.1f} min; survivors' diffs in {out_dir}")
