@@ -68,10 +68,10 @@ SELECTIONS = (
                              "-k 'test_assembler or test_equations or pumping_area'"),
     # the weights: the tests of the weights and of whole-signal derivatives (the engines' tests add seconds
     # per mutant and check the weights only through the engines)
-    ("bushframe/gl/weights.py", "tests/test_gl.py tests/test_gl_memory.py tests/test_gl_mutation_kills.py "
+    ("bushframe/gl/weights.py", "tests/test_gl.py tests/test_gl_memory.py tests/test_gl_edges.py "
                                 "-k 'weights or power_law or caputo or sin_ or symbol or derivative or periodic "
                                 "or bad_arguments'"),
-    ("bushframe/gl", "tests/test_gl.py tests/test_gl_memory.py tests/test_gl_mutation_kills.py"),
+    ("bushframe/gl", "tests/test_gl.py tests/test_gl_memory.py tests/test_gl_edges.py"),
     # the residual: the HB tests but the two that repeat the solve of others at a larger size (3.2 s and 0.7 s
     # of the 7 s per mutant)
     ("bushframe/solvers/hb/residual.py", "tests/test_hb.py tests/test_hb_residual.py "
@@ -166,6 +166,44 @@ def _stem(module: Path) -> str:
     return re.sub(r"[^\w.-]", "_", module.as_posix())
 
 
+def _annotation_spans(path: Path) -> list[tuple[tuple[int, int], tuple[int, int]]]:
+    """(start, end) positions (line, column) of the annotations of a module that never evaluates them
+    (``from __future__ import annotations``); empty for a module that does."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    if not any(isinstance(n, ast.ImportFrom) and n.module == "__future__" and
+               any(a.name == "annotations" for a in n.names) for n in tree.body):
+        return []
+    spans = []
+    for node in ast.walk(tree):
+        found = []
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            a = node.args
+            found = [node.returns] + [x.annotation for x in (a.posonlyargs + a.args + a.kwonlyargs
+                                                              + [a.vararg, a.kwarg]) if x is not None]
+        elif isinstance(node, ast.AnnAssign):
+            found = [node.annotation]
+        spans += [((n.lineno, n.col_offset), (n.end_lineno, n.end_col_offset)) for n in found if n is not None]
+    return spans
+
+
+def _skip_annotations(db_path: Path, module: Path) -> int:
+    """Mark the mutants inside never-evaluated annotations skipped (``int | None`` to ``int + None`` changes
+    nothing a test can see); returns how many."""
+    from cosmic_ray.work_db import WorkDB, use_db  # noqa: PLC0415 - only with the optional extra
+    from cosmic_ray.work_item import WorkerOutcome, WorkResult  # noqa: PLC0415
+
+    spans = _annotation_spans(module)
+    n = 0
+    with use_db(str(db_path), WorkDB.Mode.open) as db:
+        for item in list(db.pending_work_items):
+            m = item.mutations[0]
+            if any(lo <= tuple(m.start_pos) and tuple(m.end_pos) <= hi for lo, hi in spans):
+                db.set_result(item.job_id, WorkResult(worker_outcome=WorkerOutcome.SKIPPED,
+                                                      output="in an annotation that is never evaluated"))
+                n += 1
+    return n
+
+
 def _carry_over(old_db: Path, new_db: Path) -> int:
     """Copy the outcomes other than *survived* of ``old_db`` into ``new_db``; returns how many.
 
@@ -225,6 +263,9 @@ def mutate_module(module: Path, tests: str | None, timeout: float | None, out_di
         subprocess.run(cr + ["init", str(cfg), str(db)], cwd=scratch, env=env, check=True, capture_output=True)
         subprocess.run([str(Path(sys.executable).parent / "cr-filter-operators"), str(db), str(cfg)], cwd=scratch,
                        env=env, check=True, capture_output=True)
+        skipped = _skip_annotations(db, scratch / module)
+        if skipped:
+            print(f"{module}: {skipped} mutants in annotations skipped", file=sys.stderr)
         if retest:
             carried = _carry_over(retest / db.name, db)
             print(f"{module}: {carried} mutants keep their outcome of {retest}", file=sys.stderr)
