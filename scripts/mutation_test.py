@@ -71,11 +71,17 @@ SELECTIONS = (
     ("bushframe/gl/weights.py", "tests/test_gl.py tests/test_gl_memory.py tests/test_gl_edges.py "
                                 "-k 'weights or power_law or caputo or sin_ or symbol or derivative or periodic "
                                 "or bad_arguments'"),
+    # the engine contract and the direct engine: all but the two memory tests that push 20000 samples into
+    # FastHistory and 10000 into a 300000-sample n_max (4 of the 7.5 s per mutant)
+    ("bushframe/gl/engines.py", "tests/test_gl.py tests/test_gl_edges.py tests/test_gl_memory.py "
+                                "-k 'not held_memory_follows_samples_pushed and not equal_through_growth_and_keep'"),
     ("bushframe/gl", "tests/test_gl.py tests/test_gl_memory.py tests/test_gl_edges.py"),
-    # the residual: the HB tests but the two that repeat the solve of others at a larger size (3.2 s and 0.7 s
-    # of the 7 s per mutant)
-    ("bushframe/solvers/hb/residual.py", "tests/test_hb.py tests/test_hb_residual.py "
-                                         "-k 'not IV1_agrees_with_rk4gl and not batch_is_solved_in_parts'"),
+    # the residual: the HB tests that evaluate it at the instants and solve small batches (kernel against the
+    # assembler path, linear exactness, internal states, invariants, failures), not the larger solves that
+    # repeat them (the RK4/GL agreement, continuation, batch parts, k_tol, III = IV-0: 5.5 of the 7 s)
+    ("bushframe/solvers/hb/residual.py", "tests/test_hb.py tests/test_hb_residual.py -k 'kernel_equals or "
+                                         "linear_network or internal_state or linear_traces or volume_balance "
+                                         "or non_convergence or unresolved or element_diagnostics or residual'"),
     ("bushframe/solvers/hb/", "tests/test_hb.py"),
 )
 
