@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from test_gl import abs_sums  # shared with the engine tests
+
 from bushframe.gl import (
     DirectHistory,
     FastHistory,
@@ -19,6 +21,7 @@ from bushframe.gl import (
     gl_periodic_derivative,
     gl_symbol,
     gl_weights,
+    make_history,
 )
 
 
@@ -232,3 +235,104 @@ def test_push_and_keep_shapes(cls):
         e.push(np.ones(2))
     with pytest.raises(HistoryFullError, match="cannot push sample 4, the engine holds at most n_max=3 samples"):
         e.push(np.ones(2))
+
+
+def _sample_buffers(engine) -> list:
+    """The per-row sample buffers that grow with the pushes (samples, and pending far sums of FastHistory)."""
+    return [getattr(engine, name) for name in ("_u", "_acc") if hasattr(engine, name)]
+
+
+@pytest.mark.parametrize("cls", [DirectHistory, FastHistory])
+def test_keep_compacts_in_place_until_half_the_rows_leave(cls):
+    # rows leaving: while more than half of the allocated rows stay, the sample buffers are compacted in the
+    # same memory (no new allocation); once at most half stay, they move to smaller buffers and the memory
+    # is released. The sums are those of the remaining rows either way.
+    rng = np.random.default_rng(6)
+    B, N = 8, 300
+    alpha = np.linspace(0.1, 0.9, B)
+    u = rng.standard_normal((B, N))
+    e = cls(alpha, N, batch=B)
+    for k in range(100):
+        e.push(u[:, k])
+    full = _sample_buffers(e)
+    five = np.array([1, 1, 0, 1, 1, 0, 1, 0], bool)           # 5 of 8 stay: in place
+    e.keep(five)
+    assert all(a.shape[0] == 5 and np.shares_memory(a, b) for a, b in zip(_sample_buffers(e), full))
+    three = np.array([1, 0, 1, 1, 0], bool)                   # 3 of the 8 allocated rows stay: released
+    e.keep(three)
+    assert all(a.shape[0] == 3 and a.base is None and not np.shares_memory(a, b)
+               for a, b in zip(_sample_buffers(e), full))
+    rows = np.flatnonzero(five)[three]
+    ref = cls(alpha[rows], N, batch=3)
+    for k in range(N):
+        t_ref = ref.push(u[rows, k])
+        if k >= 100:
+            np.testing.assert_allclose(e.push(u[rows, k]), t_ref, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("cls", [DirectHistory, FastHistory])
+def test_keep_of_exactly_half_the_rows_releases_their_memory(cls):
+    e = cls(np.linspace(0.1, 0.9, 8), 300, batch=8)
+    for _ in range(50):
+        e.push(np.ones(8))
+    full = _sample_buffers(e)
+    e.keep(np.arange(8) % 2 == 0)
+    assert all(a.shape[0] == 4 and a.base is None and not np.shares_memory(a, b)
+               for a, b in zip(_sample_buffers(e), full))
+
+
+# ---------------------------------------------------------------------------
+# FastHistory's options and make_history's choice
+# ---------------------------------------------------------------------------
+
+def _agree_with_direct(fast: FastHistory, alpha, u, n_j=None):
+    B, N = u.shape
+    ref = DirectHistory(alpha, N, n_j, batch=B)
+    scale = abs_sums(u, alpha, n_j)
+    for k in range(N):
+        t_f, t_d = fast.push(u[:, k]), ref.push(u[:, k])
+        assert np.all(np.abs(t_f - t_d) <= 1e-12 * scale[:, k + 1] + 1e-300), k
+
+
+@pytest.mark.parametrize("alpha", [0.45, np.array([0.2, 0.7, 0.2, 1.3, 0.9])], ids=["shared", "rows"])
+@pytest.mark.parametrize("cache_bytes, chunk_bytes", [(0, 1), (16 * 40, 16 * 64 * 2), (512 * 2**20, 8 * 2**20)],
+                         ids=["no-cache-row-chunks", "some-levels-cached", "defaults"])
+def test_fast_options_change_no_number(alpha, cache_bytes, chunk_bytes):
+    # the spectrum cache budget (levels over it transform their weights at each use) and the FFT chunk size
+    # (rows processed in chunks) only trade memory for time
+    rng = np.random.default_rng(11)
+    u = rng.standard_normal((5, 700))
+    e = FastHistory(alpha, 700, batch=5, near=4, cache_bytes=cache_bytes, chunk_bytes=chunk_bytes)
+    _agree_with_direct(e, alpha, u)
+    held = sum(v.nbytes for v in e._spec.values())
+    assert held <= cache_bytes
+
+
+def test_fast_truncated_history_with_small_near():
+    rng = np.random.default_rng(12)
+    alpha = np.array([0.3, 0.8, 1.6])
+    for n_j in (3, 4, 5, 63, 64, 65, 200):
+        u = rng.standard_normal((3, 400))
+        _agree_with_direct(FastHistory(alpha, 400, n_j, near=4, chunk_bytes=1), alpha, u, n_j)
+
+
+def test_near_must_be_a_power_of_two():
+    for bad in (0, 1, 3, 12):
+        with pytest.raises(ValueError, match=f"near must be a power of two >= 2, got {bad}"):
+            FastHistory(0.5, 10, near=bad)
+    rng = np.random.default_rng(13)
+    u = rng.standard_normal((1, 100))
+    _agree_with_direct(FastHistory(0.5, 100, near=2), 0.5, u)
+
+
+def test_make_history_picks_the_direct_engine_below_2048_lags():
+    assert type(make_history(0.5, 2047)) is DirectHistory
+    assert type(make_history(0.5, 2048)) is FastHistory
+    assert type(make_history(0.5, 10**5, n_j=2047)) is DirectHistory
+    assert type(make_history(0.5, 10**5, n_j=2048)) is FastHistory
+    assert type(make_history(0.5, 10**5, kind="direct", near=64, workers=2, cache_bytes=1, chunk_bytes=1)) \
+        is DirectHistory                      # the fast engine's options are dropped
+    e = make_history(np.array([0.2, 0.4]), 100, 7, kind="fast", near=8, max_bytes=10**6)
+    assert type(e) is FastHistory and e.n_j == 7 and e.batch == 2 and e._r == 8
+    with pytest.raises(ValueError, match="make_history: unknown kind 'magic'"):
+        make_history(0.5, 100, kind="magic")
