@@ -165,9 +165,11 @@ def test_direct_memory_estimate_is_what_it_holds_at_n_max(n_max, alpha):
 
 
 @pytest.mark.parametrize("cls, kw", [(DirectHistory, {}), (FastHistory, {"near": 16})])
-@pytest.mark.parametrize("n_j", [None, 300])
-def test_memory_estimate_covers_what_the_engine_holds(cls, kw, n_j):
-    n_max = 5000
+@pytest.mark.parametrize("n_max, n_j", [(5000, None), (5000, 300), (6000, 3000)])
+def test_memory_estimate_covers_what_the_engine_holds(cls, kw, n_max, n_j):
+    # the worst case (n_max samples) bounds what the engine holds at every step: also a truncated history
+    # whose window outgrows the first buffer close to n_max (the last growth is capped at what can still be
+    # addressed)
     e = cls(np.array([0.3, 0.6, 0.9]), n_max, n_j, **kw)
     est = e.memory_estimate()
     rng = np.random.default_rng(2)
