@@ -7,6 +7,8 @@ of the code it names, and checks a property the documentation states, not an imp
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -125,7 +127,9 @@ def test_periodic_derivative_of_harmonics_closed_form(N):
     u = np.sum(c[:, :, None] * np.cos(arg), axis=1)
     sym = (1.0 - np.exp(-1j * th)) ** alpha[:, None] * (h ** -alpha)[:, None]     # (rows, k)
     expected = np.real(np.sum((c * sym)[:, :, None] * np.exp(1j * arg), axis=1))
-    d = gl_periodic_derivative(u, alpha, h)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")           # the zero frequency (the mean) raises no warning (log of 0)
+        d = gl_periodic_derivative(u, alpha, h)
     np.testing.assert_allclose(d, expected, rtol=0, atol=1e-12 * np.max(np.abs(expected)))
     for b in range(3):
         np.testing.assert_allclose(gl_periodic_derivative(u[b], alpha[b], h[b]), d[b], rtol=1e-14, atol=1e-14)
