@@ -15,6 +15,7 @@ import pytest
 from test_gl import abs_sums  # shared with the engine tests
 
 from bushframe.gl import (
+    DEFAULT_MAX_BYTES,
     DirectHistory,
     FastHistory,
     HistoryFullError,
@@ -163,8 +164,11 @@ def test_direct_memory_estimate_is_what_it_holds_at_n_max(n_max, alpha):
     for _ in range(n_max):
         e.push(rng.standard_normal(3))
         assert _arrays_held(e) <= est + 8 * (3 * 3 + 2)
-    U = np.unique(alpha).size
-    assert est == pytest.approx(8 * (3 * n_max + U * n_max + (3 * n_max if U > 1 else 0)), abs=8 * 3 * 3)
+    # the worst case is the sample buffer, the weights, the per-row weights (distinct orders only), T and
+    # the copy push returns, all at their n_max length
+    per_row = e._wrev_rows.nbytes if np.unique(alpha).size > 1 else 0
+    assert e._u.shape == (3, n_max) and e._wrev_u.shape[1] == n_max
+    assert est == e._u.nbytes + e._wrev_u.nbytes + per_row + 2 * e._t.nbytes
     assert abs(_arrays_held(e) - est) <= 8 * (3 * 3 + 2)
 
 
@@ -196,6 +200,14 @@ def test_max_bytes_is_an_inclusive_ceiling_named_in_the_message(cls):
     assert "split the batch, shorten n_max, truncate the history (n_j) or raise max_bytes" in msg
     with pytest.raises(HistoryMemoryError, match=r"3 distinct alpha, n_j=7\)"):
         cls(np.array([0.1, 0.2, 0.3, 0.1]), 1000, 7, max_bytes=100)
+
+
+def test_default_memory_ceiling_is_4_gib():
+    # one row of n_max samples with one order needs 16 n_max + 16 bytes: 4 GiB exactly is allowed
+    assert DEFAULT_MAX_BYTES == 4 * 2**30
+    assert DirectHistory(0.5, 2**28 - 1).memory_estimate() == 4 * 2**30
+    with pytest.raises(HistoryMemoryError, match=r"about 4\.00 GiB .* exceeds max_bytes=4\.00 GiB"):
+        DirectHistory(0.5, 2**28)
 
 
 def test_memory_message_switches_to_gib_from_a_quarter_gib():
