@@ -12,6 +12,10 @@ Usage (from the repository root)::
     python scripts/mutation_test.py plugins/ bushframe/assembler/equations.py
     python scripts/mutation_test.py bushframe/gl/ --jobs 2  # a package: every module in it
     python scripts/mutation_test.py plugins/spring.py --tests "tests/test_contract.py -k spring"
+    # after adding tests: only the earlier run's survivors, against the new tests
+    python scripts/mutation_test.py bushframe/gl/ --retest out/mutation --tests tests/test_gl_edges.py \
+        --out out/mutation-after
+    python scripts/mutation_test.py bushframe/gl/fast.py --time-limit 30   # a random sample within 30 min
 
 Arguments are module files or package folders (so the script keeps working
 when a module becomes a package). The tests run against a module are the
@@ -20,8 +24,11 @@ first entry of :data:`SELECTIONS` whose path prefix matches it, unless
 module is mutated in a scratch copy of the repository (``PYTHONPATH`` points
 there, so the installed bushframe and ``bushframe_plugins`` resolve to the
 copy). The result is a summary table on stdout and, in ``--out`` (default
-``out/mutation``), ``summary.json`` and one ``<module>.survivors.md`` with
-the diff of every surviving mutant.
+``out/mutation``), ``summary.json``, one ``<module>.survivors.md`` with
+the diff of every surviving mutant and the cosmic-ray session database
+``<module>.session.sqlite`` (what ``--retest`` reads; the results of an
+interrupted run stay readable in it). Mutants inside annotations that are
+never evaluated (``from __future__ import annotations``) are skipped.
 
 It takes minutes to hours (seconds per mutant, the module's size times the
 operators): run it when the modules it covers change, not in every CI run.
@@ -34,6 +41,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -215,9 +223,11 @@ def _carry_over(old_db: Path, new_db: Path) -> int:
 
     The mutants are matched by operator, occurrence and position (the mutated module must be unchanged).
     A mutant killed by a selection stays killed by any selection that contains it, so only the survivors
-    and the mutants ``old_db`` never ran are tested again.
+    are tested again; the mutants ``old_db`` never ran (an interrupted run) are marked skipped, so that the
+    result covers the same mutants as the earlier run.
     """
     from cosmic_ray.work_db import WorkDB, use_db  # noqa: PLC0415 - only with the optional extra
+    from cosmic_ray.work_item import WorkerOutcome, WorkResult  # noqa: PLC0415
 
     if not old_db.is_file():
         raise SystemExit(f"--retest: no session database {old_db}")
@@ -227,20 +237,22 @@ def _carry_over(old_db: Path, new_db: Path) -> int:
         return m.operator_name, m.occurrence, tuple(m.start_pos), tuple(m.end_pos)
 
     with use_db(str(old_db), WorkDB.Mode.open) as db:
-        old = {key(item): result for item, result in db.completed_work_items
-               if (result.test_outcome.value if result.test_outcome else result.worker_outcome.value)
-               != "survived"}
+        old = {key(item): result for item, result in db.completed_work_items}
     n = 0
     with use_db(str(new_db), WorkDB.Mode.open) as db:
         for item in list(db.pending_work_items):
-            if key(item) in old:
-                db.set_result(item.job_id, old[key(item)])
+            result = old.get(key(item))
+            if result is None:
+                db.set_result(item.job_id, WorkResult(worker_outcome=WorkerOutcome.SKIPPED,
+                                                      output=f"not run in {old_db}"))
+            elif (result.test_outcome.value if result.test_outcome else result.worker_outcome.value) != "survived":
+                db.set_result(item.job_id, result)
                 n += 1
     return n
 
 
 def mutate_module(module: Path, tests: str | None, timeout: float | None, out_dir: Path,
-                  rev: str | None = None, retest: Path | None = None) -> dict:
+                  rev: str | None = None, retest: Path | None = None, time_limit: float | None = None) -> dict:
     """Run cosmic-ray on one module in a scratch copy; returns its summary (and writes the survivors)."""
     scratch = _scratch_copy(rev)
     try:
@@ -276,15 +288,40 @@ def mutate_module(module: Path, tests: str | None, timeout: float | None, out_di
             carried = _carry_over(retest / db.name, db)
             print(f"{module}: {carried} mutants keep their outcome of {retest}", file=sys.stderr)
         t0 = time.monotonic()
-        subprocess.run(cr + ["exec", str(cfg), str(db)], cwd=scratch, env=env, check=True, capture_output=True)
+        _exec(cr + ["exec", str(cfg), str(db)], scratch, env, time_limit, module)
         elapsed = time.monotonic() - t0
         results = _results(db)
+        not_run = _not_run(db)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
-    return _summarise(module, command, results, baseline_s, elapsed, out_dir)
+    return _summarise(module, command, results, baseline_s, elapsed, out_dir, not_run)
 
 
-def _summarise(module: Path, command: str, results: list[dict], baseline_s, elapsed, out_dir: Path) -> dict:
+def _exec(cmd: list[str], cwd: Path, env: dict, time_limit: float | None, module: Path) -> None:
+    """Run ``cosmic-ray exec``; stopped (its process group) after ``time_limit`` seconds, keeping what ran."""
+    proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        _, err = proc.communicate(timeout=time_limit)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.communicate()
+        print(f"{module}: stopped at the time limit ({time_limit / 60:.0f} min): the mutants run so far are "
+              "counted, the others reported as not run", file=sys.stderr)
+        return
+    if proc.returncode:
+        raise SystemExit(f"{module}: cosmic-ray exec failed:\n{err[-3000:]}")
+
+
+def _not_run(db_path: Path) -> int:
+    from cosmic_ray.work_db import WorkDB, use_db  # noqa: PLC0415 - only with the optional extra
+
+    with use_db(str(db_path), WorkDB.Mode.open) as db:
+        return db.num_work_items - db.num_results
+
+
+def _summarise(module: Path, command: str, results: list[dict], baseline_s, elapsed, out_dir: Path,
+               not_run: int = 0) -> dict:
     counts = {k: sum(1 for r in results if r["outcome"] == k) for k in ("killed", "survived", "incompetent",
                                                                       "skipped")}
     tested = counts["killed"] + counts["survived"]
@@ -295,7 +332,7 @@ def _summarise(module: Path, command: str, results: list[dict], baseline_s, elap
     for r in sorted(survivors, key=lambda r: r["line"]):
         lines.append(f"\n## line {r['line']}: {r['operator']} #{r['occurrence']}\n\n```diff\n{r['diff']}\n```\n")
     (out_dir / f"{stem}.survivors.md").write_text("".join(lines), encoding="utf-8")
-    return {"module": module.as_posix(), "mutants": len(results) - counts["skipped"], **counts,
+    return {"module": module.as_posix(), "mutants": len(results) - counts["skipped"], **counts, "not_run": not_run,
             "score": counts["killed"] / tested if tested else None, "tests": command,
             "baseline_s": round(baseline_s, 1), "run_s": round(elapsed, 1),
             "survivors": [f"line {r['line']}: {r['operator']} #{r['occurrence']}" for r in survivors]}
@@ -329,23 +366,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, help="seconds per mutant's test run (default: 4x the baseline)")
     ap.add_argument("--out", default="out/mutation", help="folder of summary.json and the survivors' diffs")
     ap.add_argument("--rev", help="mutate the files as committed in this git revision (default: the working tree)")
+    ap.add_argument("--time-limit", type=float, help="minutes per module: the run stops there and reports the "
+                                                      "mutants run so far (a random sample of them)")
     ap.add_argument("--retest", help="the --out folder of an earlier run of the same modules: only its survivors "
-                                     "(and the mutants it did not reach) are tested again, the others keep "
-                                     "their outcome")
+                                     "are tested again (with --tests: the tests added since), the others keep "
+                                     "their outcome (mutants it did not reach are skipped)")
     args = ap.parse_args(argv)
     modules = _expand(args.modules)
     if not modules:
         return 2
     out_dir = (ROOT / args.out).resolve()
     retest = (ROOT / args.retest).resolve() if args.retest else None
+    time_limit = 60 * args.time_limit if args.time_limit else None
     t0 = time.monotonic()
     if args.jobs > 1:
         from concurrent.futures import ThreadPoolExecutor  # noqa: PLC0415 - each job is a subprocess tree
 
         with ThreadPoolExecutor(args.jobs) as pool:
-            rows = list(pool.map(lambda m: mutate_module(m, args.tests, args.timeout, out_dir, args.rev, retest), modules))
+            rows = list(pool.map(lambda m: mutate_module(m, args.tests, args.timeout, out_dir, args.rev, retest, time_limit), modules))
     else:
-        rows = [mutate_module(m, args.tests, args.timeout, out_dir, args.rev, retest) for m in modules]
+        rows = [mutate_module(m, args.tests, args.timeout, out_dir, args.rev, retest, time_limit) for m in modules]
     (out_dir / "summary.json").write_text(json.dumps(rows, indent=1) + "\n", encoding="utf-8")
     print(_table(rows))
     print(f"\nwall time {(time.monotonic() - t0) / 60:.1f} min; survivors' diffs in {out_dir}")
