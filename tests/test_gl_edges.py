@@ -7,6 +7,7 @@ of the code it names, and checks a property the documentation states, not an imp
 """
 from __future__ import annotations
 
+import re
 import warnings
 
 import numpy as np
@@ -247,6 +248,10 @@ def test_push_and_keep_shapes(cls):
     with pytest.raises(ValueError, match=r"push: expected shape \(1,\), got \(1, 1\)"):
         e.push(np.ones((1, 1)))
     e = cls(0.5, 3, batch=2)
+    for bad in (np.ones(1), np.ones(3), 1.0, np.ones((2, 1))):    # nothing is broadcast to the rows
+        with pytest.raises(ValueError, match=rf"push: expected shape \(2,\), got {re.escape(str(np.shape(bad)))}"):
+            e.push(bad)
+    assert e.n == 0
     with pytest.raises(ValueError, match=r"keep: mask must be boolean of shape \(2,\), got int64 \(2,\)"):
         e.keep(np.array([1, 0]))
     for _ in range(3):
