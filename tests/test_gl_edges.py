@@ -19,6 +19,7 @@ from bushframe.gl import (
     DEFAULT_MAX_BYTES,
     DirectHistory,
     FastHistory,
+    HistoryEngine,
     HistoryFullError,
     HistoryMemoryError,
     gl_derivative,
@@ -359,3 +360,19 @@ def test_make_history_picks_the_direct_engine_below_2048_lags():
     assert type(e) is FastHistory and e.n_j == 7 and e.batch == 2 and e._r == 8
     with pytest.raises(ValueError, match="make_history: unknown kind 'magic'"):
         make_history(0.5, 100, kind="magic")
+
+
+def test_history_engine_is_abstract_in_its_hooks():
+    # an engine must implement the push, keep and memory hooks; a subclass missing one cannot be built
+    def hooks(skip):
+        body = {"_push": lambda self, u: u, "_keep": lambda self, mask, used: None,
+                "_memory_estimate": lambda self, B, U: 0.0}
+        body.pop(skip)
+        return type(f"Without{skip}", (HistoryEngine,), body)
+
+    for missing in ("_push", "_keep", "_memory_estimate"):
+        with pytest.raises(TypeError, match=missing):
+            hooks(missing)(0.5, 10)
+    complete = type("Complete", (HistoryEngine,), {"_push": lambda self, u: u, "_keep": lambda self, mask, used: None,
+                                                   "_memory_estimate": lambda self, B, U: 0.0})
+    np.testing.assert_array_equal(complete(0.5, 10).push(3.0), [3.0])
