@@ -13,6 +13,7 @@ import pytest
 
 from test_hb import MAXWELL_NET, _Maxwell, _model_from_text  # the internal-state element of the HB tests
 
+from bushframe.element import MechanicalElement, ParamSpec
 from bushframe.model import load_model
 from bushframe.registry import registry
 from bushframe.solvers.hb import HBSettings
@@ -26,14 +27,71 @@ H, M = 4, 16
 @pytest.fixture(autouse=True)
 def _maxwell_registered():
     registry.add(_Maxwell, origin="tests/test_hb_residual.py")
+    registry.add(_LaggedDamper, origin="tests/test_hb_residual.py")
+    registry.add(_FractionalLag, origin="tests/test_hb_residual.py")
     try:
         yield
     finally:
         registry.remove(_Maxwell.type_name)
+        registry.remove(_LaggedDamper.type_name)
+        registry.remove(_FractionalLag.type_name)
+
+
+class _LaggedDamper(MechanicalElement):
+    """Test element whose internal state follows the relative velocity: ``F = c w``, ``dw/dt = (v - w) / tau``."""
+
+    type_name = "hb_test_lagged_damper"
+    summary = law = "damper with a first-order lag (test)"
+    parameters = (ParamSpec("c", "N*s/m", min=0.0), ParamSpec("tau", "s", min=0.0, min_inclusive=False))
+    states = ("w",)
+    depends_on = ("v",)
+
+    def force(self, p, u, v, d, z):
+        return p["c"] * z[0]
+
+    def state_rhs(self, p, u, v, d, z):
+        return ((v - z[0]) / p["tau"])[None]
+
+    def impedance(self, p, s):
+        s = np.asarray(s, dtype=complex)
+        return p["c"] * s / (1.0 + p["tau"] * s)
+
+
+class _FractionalLag(MechanicalElement):
+    """Test element whose internal state follows a fractional derivative: ``F = c w``,
+    ``dw/dt = (D^alpha u - w) / tau``."""
+
+    type_name = "hb_test_fractional_lag"
+    summary = law = "fractional derivative with a first-order lag (test)"
+    parameters = (ParamSpec("c", "N*s^a/m", min=0.0), ParamSpec("tau", "s", min=0.0, min_inclusive=False),
+                  ParamSpec("alpha", "-", min=0.0, max=1.0, min_inclusive=False))
+    fractional = "alpha"
+    states = ("w",)
+    depends_on = ("d",)
+
+    def force(self, p, u, v, d, z):
+        return p["c"] * z[0]
+
+    def state_rhs(self, p, u, v, d, z):
+        return ((d - z[0]) / p["tau"])[None]
+
+    def impedance(self, p, s):
+        s = np.asarray(s, dtype=complex)
+        return p["c"] * s ** p["alpha"] / (1.0 + p["tau"] * s)
+
+
+#: the internal-state network with a lagged damper between two moving walls (its state depends on the
+#: velocities of two unknowns, not of a wall and the ground) and a state driven by a fractional derivative
+LAGGED_LINK = MAXWELL_NET.replace(
+    "excitation:", "  - {name: wall_link, type: hb_test_lagged_damper, between: [wall1, wall2], c: 2.0e3, tau: 0.01}\n"
+                   "  - {name: wall_lag, type: hb_test_fractional_lag, between: [wall1, ground], c: 5.0e3, tau: 0.02,"
+                   " alpha: 0.4}\n"
+                   "excitation:")
+NETWORKS = {"maxwell": MAXWELL_NET, "lagged-link": LAGGED_LINK}
 
 
 def _setup(name: str, kernel: bool, settings: HBSettings = HBSettings()):
-    model = (_model_from_text(MAXWELL_NET) if name == "maxwell" else load_model(MODEL_DEFS / f"{name}.yaml"))
+    model = (_model_from_text(NETWORKS[name]) if name in NETWORKS else load_model(MODEL_DEFS / f"{name}.yaml"))
     amp = np.array([3e-4, 2e-3])
     freq = np.array([4.0, 27.0])
     asm = model.assembly()
@@ -60,12 +118,12 @@ def _eliminated(hb, rows, Z, Y0):
 
 
 #: linear, nonlinear compliance, friction (IV-1, IV-2) and internal states (finite-difference partials)
-MODELS = ["II", "III", "IV-1", "IV-2", "maxwell"]
+MODELS = ["II", "III", "IV-1", "IV-2", "maxwell", "lagged-link"]
 #: relative agreement with central differences: rounding, or the partials' own differences for internal states
-TOL = {"maxwell": 1e-5}
+TOL = {"maxwell": 1e-5, "lagged-link": 1e-5}
 #: (model, kernel path): the internal-state element has no kernel (the assembler path only)
 CASES = [pytest.param(n, k, id=f"{n}-{'kernel' if k else 'assembler'}") for n in MODELS for k in (True, False)
-         if not (n == "maxwell" and k)]
+         if not (n in NETWORKS and k)]
 
 
 @pytest.mark.parametrize("name, kernel", CASES)
@@ -103,7 +161,7 @@ def test_matrix_free_partials_equal_the_dense_jacobian(name, kernel):
     np.testing.assert_allclose(mv, Jd, rtol=0, atol=1e-11 * np.max(np.abs(Jd)))
 
 
-@pytest.mark.parametrize("name, kernel", [c for c in CASES if c.values[0] in ("II", "IV-1", "maxwell")])
+@pytest.mark.parametrize("name, kernel", [c for c in CASES if c.values[0] in ("II", "IV-1", "maxwell", "lagged-link")])
 def test_unknowns_update_follows_the_algebraic_solution(name, kernel):
     # the Newton update of the unknowns is the linearisation of Y*(Z) along the state update
     hb, rows, Z, Y = _setup(name, kernel)
@@ -116,3 +174,18 @@ def test_unknowns_update_follows_the_algebraic_solution(name, kernel):
     fd = (Yp - Ym) / (2 * eps)
     scale = np.max(np.abs(fd), axis=1, keepdims=True) + 1e-30
     assert np.max(np.abs(dY - fd) / scale) < TOL.get(name, 1e-7)
+
+
+@pytest.mark.parametrize("name", ["I", "II", "III", "IV-1"])
+def test_full_evaluation_is_the_same_on_both_paths(name):
+    # the element forces, node pressures and states at the instants (what traces and diagnostics read)
+    hb, rows, Z, Y = _setup(name, True)
+    ek = hb.evaluate(rows, Z, Y, H, jac=False, full=True)
+    hb.kernel = None
+    eg = hb.evaluate(rows, Z, Y, H, jac=False, full=True)
+    np.testing.assert_allclose(ek["r"] / rows.rscale[:, None, :], eg["r"] / rows.rscale[:, None, :], rtol=0,
+                               atol=1e-12)                  # r = 0 at Y*(Z): rounding, on the equations' scale
+    for key in ("F", "P", "z", "Rs", "FT", "Pmin", "phi"):
+        a, b = np.asarray(ek[key]), np.asarray(eg[key])
+        assert a.shape == b.shape, key
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * max(np.max(np.abs(b)), 1e-300), err_msg=key)
