@@ -87,7 +87,20 @@ LAGGED_LINK = MAXWELL_NET.replace(
                    "  - {name: wall_lag, type: hb_test_fractional_lag, between: [wall1, ground], c: 5.0e3, tau: 0.02,"
                    " alpha: 0.4}\n"
                    "excitation:")
-NETWORKS = {"maxwell": MAXWELL_NET, "lagged-link": LAGGED_LINK}
+#: one algebraic unknown (the velocity of the node between a spring and a spring with a viscous damper)
+SERIES = """
+bushframe: 1
+name: series
+parameters:
+  k_r:     {value: 1000 N/mm}
+  c:       {value: 2.0e3, unit: N*s/m}
+network:
+  - {name: s1, type: spring, between: [sleeve, mid], k: k_r}
+  - {name: s2, type: spring, between: [mid, ground], k: 3.0e5}
+  - {name: d2, type: fractional_damper, between: [mid, ground], eta: c, alpha: 1.0}
+excitation: {node: sleeve}
+"""
+NETWORKS = {"maxwell": MAXWELL_NET, "lagged-link": LAGGED_LINK, "series": SERIES}
 
 
 def _setup(name: str, kernel: bool, settings: HBSettings = HBSettings()):
@@ -117,8 +130,9 @@ def _eliminated(hb, rows, Z, Y0):
     return hb.evaluate(rows, Z, Y, H, jac=False)["Rs"], Y
 
 
-#: linear, nonlinear compliance, friction (IV-1, IV-2) and internal states (finite-difference partials)
-MODELS = ["II", "III", "IV-1", "IV-2", "maxwell", "lagged-link"]
+#: linear, nonlinear compliance, friction (IV-1, IV-2), internal states (finite-difference partials) and a
+#: network of one algebraic unknown
+MODELS = ["II", "III", "IV-1", "IV-2", "maxwell", "lagged-link", "series"]
 #: relative agreement with central differences: rounding, or the partials' own differences for internal states
 TOL = {"maxwell": 1e-5, "lagged-link": 1e-5}
 #: (model, kernel path): the internal-state element has no kernel (the assembler path only)
