@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from test_hb import MAXWELL_NET, _Maxwell, _model_from_text  # the internal-state element of the HB tests
+from test_hb import MAXWELL_NET, TWO_TRACKS, _Maxwell, _model_from_text  # the internal-state element of the HB tests
 
 from bushframe.element import MechanicalElement, ParamSpec
 from bushframe.model import load_model
@@ -81,9 +81,11 @@ class _FractionalLag(MechanicalElement):
 
 
 #: the internal-state network with a lagged damper between two moving walls (its state depends on the
-#: velocities of two unknowns, not of a wall and the ground) and a state driven by a fractional derivative
+#: velocities of two unknowns, not of a wall and the ground), one on the excited sleeve and a state driven
+#: by a fractional derivative
 LAGGED_LINK = MAXWELL_NET.replace(
     "excitation:", "  - {name: wall_link, type: hb_test_lagged_damper, between: [wall1, wall2], c: 2.0e3, tau: 0.01}\n"
+                   "  - {name: rubber_lag, type: hb_test_lagged_damper, between: [sleeve, ground], c: 1.0e3, tau: 0.005}\n"
                    "  - {name: wall_lag, type: hb_test_fractional_lag, between: [wall1, ground], c: 5.0e3, tau: 0.02,"
                    " alpha: 0.4}\n"
                    "excitation:")
@@ -100,10 +102,17 @@ network:
   - {name: d2, type: fractional_damper, between: [mid, ground], eta: c, alpha: 1.0}
 excitation: {node: sleeve}
 """
-NETWORKS = {"maxwell": MAXWELL_NET, "lagged-link": LAGGED_LINK, "series": SERIES}
+#: model II with the sleeve pumping into chamber 1 only: the closed region's volume balance has an
+#: excitation term
+ONE_SIDED = (MODEL_DEFS / "II.yaml").read_text(encoding="utf-8").replace(
+    "hydraulic: [chamber1, chamber2], A: A_x", "hydraulic: [chamber1, ground], A: A_x")
+NETWORKS = {"maxwell": MAXWELL_NET, "lagged-link": LAGGED_LINK, "series": SERIES, "one-sided": ONE_SIDED,
+            "two-tracks": TWO_TRACKS}
 
 
-def _setup(name: str, kernel: bool, settings: HBSettings = HBSettings()):
+def _setup(name: str, kernel: bool, settings: HBSettings = HBSettings(), exact: bool = False):
+    """HB machinery, rows, states ``Z`` and unknowns ``Y = Y*(Z)``: perturbed from the linear start, or
+    (``exact``) the linear start itself."""
     model = (_model_from_text(NETWORKS[name]) if name in NETWORKS else load_model(MODEL_DEFS / f"{name}.yaml"))
     amp = np.array([3e-4, 2e-3])
     freq = np.array([4.0, 27.0])
@@ -117,6 +126,8 @@ def _setup(name: str, kernel: bool, settings: HBSettings = HBSettings()):
     rows = _Rows(hb.structure, prep, 2 * np.pi * freq, amp, asm.rest_state(prep),
                  asm.rest_unknowns(prep) if hb.structure.m else np.zeros((len(freq), 0)))
     Z, Y = hb.linear_start(rows, H, M)
+    if exact:
+        return hb, rows, Z, Y
     rng = np.random.default_rng(1)                      # away from the solution, all harmonics excited
     Z = Z * (1 + 0.3 * rng.standard_normal(Z.shape)) + 0.05 * rng.standard_normal(Z.shape) * np.max(
         np.abs(Z), axis=2, keepdims=True)
@@ -203,3 +214,19 @@ def test_full_evaluation_is_the_same_on_both_paths(name):
         a, b = np.asarray(ek[key]), np.asarray(eg[key])
         assert a.shape == b.shape, key
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * max(np.max(np.abs(b)), 1e-300), err_msg=key)
+
+
+@pytest.mark.parametrize("kernel", [True, False], ids=["kernel", "assembler"])
+@pytest.mark.parametrize("name", ["II", "two-tracks", "one-sided", "series"])
+def test_residual_vanishes_at_the_transfer_function_response(name, kernel):
+    # for a linear network the harmonic response of its transfer function is the HB solution: every state and
+    # algebraic residual, the invariants (a region pumped from the sleeve included) and the merit vanish
+    hb, rows, Z, Y = _setup(name, kernel, exact=True)
+    assert np.max(np.abs(Z)) > 0
+    ev = hb.evaluate(rows, Z, Y, H, jac=True)
+    scale = rows.omega[:, None, None] * rows.gscale[:, :, None]
+    assert np.max(np.abs(ev["Rs"] / scale)) < 1e-12
+    assert np.max(np.abs(ev["r"] / rows.rscale[:, None, :])) < 1e-12
+    assert np.all(ev["phi"] < 1e-24)
+    Z2 = Z * 1.01                                      # off the solution the merit is not zero
+    assert np.all(hb.evaluate(rows, Z2, hb.algebraic(rows, Z2, Y, H), H, jac=False)["phi"] > 1e-10)
