@@ -231,8 +231,10 @@ def test_engine_argument_errors_say_what_is_wrong(cls):
         cls(np.array([0.5, np.nan]), 10)
     with pytest.raises(ValueError, match=r"alpha must be a scalar or shape \(B,\), got shape \(2, 2\)"):
         cls(np.full((2, 2), 0.5), 10)
-    with pytest.raises(ValueError, match=r"batch=3 does not match alpha of shape \(2,\)"):
-        cls(np.array([0.1, 0.2]), 10, batch=3)
+    for batch in (1, 3):
+        with pytest.raises(ValueError, match=rf"batch={batch} does not match alpha of shape \(2,\)"):
+            cls(np.array([0.1, 0.2]), 10, batch=batch)
+    assert cls(np.full(300, 0.5), 10, batch=np.int64(300)).batch == 300     # any integer type, any size
     for bad in (-1, 2.5):
         with pytest.raises(ValueError, match="n_max must be a non-negative integer"):
             cls(0.5, bad)
