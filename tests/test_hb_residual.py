@@ -38,23 +38,25 @@ def _maxwell_registered():
 
 
 class _LaggedDamper(MechanicalElement):
-    """Test element whose internal state follows the relative velocity: ``F = c w``, ``dw/dt = (v - w) / tau``."""
+    """Test element whose internal state follows the relative velocity, nonlinearly: ``F = c w + c0 v``,
+    ``dw/dt = (v - w) / tau - g w^3`` (its force depends on the velocity too)."""
 
     type_name = "hb_test_lagged_damper"
-    summary = law = "damper with a first-order lag (test)"
-    parameters = (ParamSpec("c", "N*s/m", min=0.0), ParamSpec("tau", "s", min=0.0, min_inclusive=False))
+    summary = law = "damper with a nonlinear first-order lag (test)"
+    parameters = (ParamSpec("c", "N*s/m", min=0.0), ParamSpec("tau", "s", min=0.0, min_inclusive=False),
+                  ParamSpec("c0", "N*s/m", min=0.0), ParamSpec("g", "s/m^2", min=0.0))
     states = ("w",)
     depends_on = ("v",)
 
     def force(self, p, u, v, d, z):
-        return p["c"] * z[0]
+        return p["c"] * z[0] + p["c0"] * v
 
     def state_rhs(self, p, u, v, d, z):
-        return ((v - z[0]) / p["tau"])[None]
+        return ((v - z[0]) / p["tau"] - p["g"] * z[0] ** 3)[None]
 
-    def impedance(self, p, s):
+    def impedance(self, p, s):                  # the linearisation at rest
         s = np.asarray(s, dtype=complex)
-        return p["c"] * s / (1.0 + p["tau"] * s)
+        return p["c"] * s / (1.0 + p["tau"] * s) + p["c0"] * s
 
 
 class _FractionalLag(MechanicalElement):
@@ -84,8 +86,10 @@ class _FractionalLag(MechanicalElement):
 #: velocities of two unknowns, not of a wall and the ground), one on the excited sleeve and a state driven
 #: by a fractional derivative
 LAGGED_LINK = MAXWELL_NET.replace(
-    "excitation:", "  - {name: wall_link, type: hb_test_lagged_damper, between: [wall1, wall2], c: 2.0e3, tau: 0.01}\n"
-                   "  - {name: rubber_lag, type: hb_test_lagged_damper, between: [sleeve, ground], c: 1.0e3, tau: 0.005}\n"
+    "excitation:", "  - {name: wall_link, type: hb_test_lagged_damper, between: [wall1, wall2], c: 2.0e3, tau: 0.01, c0: 50.0,"
+                   " g: 1.0e5}\n"
+                   "  - {name: rubber_lag, type: hb_test_lagged_damper, between: [sleeve, ground], c: 1.0e3, tau: 0.005,"
+                   " c0: 20.0, g: 3.0e5}\n"
                    "  - {name: wall_lag, type: hb_test_fractional_lag, between: [wall1, ground], c: 5.0e3, tau: 0.02,"
                    " alpha: 0.4}\n"
                    "excitation:")
