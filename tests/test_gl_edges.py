@@ -257,6 +257,9 @@ def test_push_and_keep_shapes(cls):
     assert e.n == 0
     with pytest.raises(ValueError, match=r"keep: mask must be boolean of shape \(2,\), got int64 \(2,\)"):
         e.keep(np.array([1, 0]))
+    for n in (1, 3):
+        with pytest.raises(ValueError, match=rf"keep: mask must be boolean of shape \(2,\), got bool \({n},\)"):
+            e.keep(np.ones(n, bool))
     for _ in range(3):
         e.push(np.ones(2))
     with pytest.raises(HistoryFullError, match="cannot push sample 4, the engine holds at most n_max=3 samples"):
