@@ -32,6 +32,11 @@ never evaluated (``from __future__ import annotations``) are skipped.
 
 It takes minutes to hours (seconds per mutant, the module's size times the
 operators): run it when the modules it covers change, not in every CI run.
+One process on a loaded 2-core machine took 6.5 min for ``bushframe/gl/weights.py``
+(344 mutants), 13.5 min for ``buffers.py`` (168), 12 min for ``engines.py`` (333)
+and 27 min for ``bushframe/solvers/hb/residual.py`` (750); ``fast.py`` (695) ran
+88 mutants in 6 min, so about 50 min for all of it. A ``--retest`` of the
+survivors against new tests takes 1-7 min per module.
 """
 from __future__ import annotations
 
