@@ -134,15 +134,9 @@ def _rows(path):
         return list(csv.DictReader(fh))
 
 
-@pytest.mark.slow
-def test_cli_run_jobs_survives_a_killed_worker(tmp_path):
-    """`bushframe run --jobs 2`: SIGKILL to one worker mid-run -> exit 0, every point, the same stiffness.csv."""
-    cmd = [sys.executable, "-m", "bushframe.cli", "run", str(MODEL_DEFS / "IV-1.yaml"), "--method", "hb",
-           "--freqs", "1:50:0.1", "--jobs", "2", "--chunk-rows", "8", "--no-plot", "--solver-setting", "k_tol=1.0e-5"]
-    full = subprocess.run(cmd + ["--out", str(tmp_path / "full")], capture_output=True, text=True, timeout=600)
-    assert full.returncode == 0, full.stderr
-    proc = subprocess.Popen(cmd + ["--out", str(tmp_path / "killed")], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+def _run_and_kill_one_worker(cmd, out):
+    """Start ``cmd --out out``, SIGKILL one of its two forked workers after 1.5 s; (killed pid, stderr, rc)."""
+    proc = subprocess.Popen(cmd + ["--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     parent = psutil.Process(proc.pid)
     killed = None
     t0 = time.monotonic()
@@ -153,9 +147,31 @@ def test_cli_run_jobs_survives_a_killed_worker(tmp_path):
             os.kill(killed, signal.SIGKILL)
         time.sleep(0.05)
     _, stderr = proc.communicate(timeout=600)
-    assert killed is not None, "the run ended before a worker could be killed"
-    assert proc.returncode == 0, stderr
-    assert f"worker process {killed} died" in stderr
-    assert _rows(tmp_path / "killed" / "stiffness.csv") == _rows(tmp_path / "full" / "stiffness.csv")
-    rec = json.loads((tmp_path / "killed" / "run.json").read_text())
-    assert [x["pid"] for x in rec["solver"]["worker_losses"]] == [killed]
+    return killed, stderr, proc.returncode
+
+
+@pytest.mark.slow
+def test_cli_run_jobs_survives_a_killed_worker(tmp_path):
+    """`bushframe run --jobs 2`: SIGKILL to one worker mid-run -> exit 0, every point, the same stiffness.csv.
+
+    A kill that lands between two chunks (the worker idle) loses nothing and is not reported; the run is then
+    checked as complete and tried again, up to four times, until a kill lands on a chunk being solved.
+    """
+    cmd = [sys.executable, "-m", "bushframe.cli", "run", str(MODEL_DEFS / "IV-1.yaml"), "--method", "hb",
+           "--freqs", "1:50:0.1", "--jobs", "2", "--chunk-rows", "8", "--no-plot", "--solver-setting", "k_tol=1.0e-5"]
+    full = subprocess.run(cmd + ["--out", str(tmp_path / "full")], capture_output=True, text=True, timeout=600)
+    assert full.returncode == 0, full.stderr
+    reported = False
+    for attempt in range(4):
+        out = tmp_path / f"killed{attempt}"
+        killed, stderr, rc = _run_and_kill_one_worker(cmd, out)
+        assert killed is not None, "the run ended before a worker could be killed"
+        assert rc == 0, stderr
+        assert _rows(out / "stiffness.csv") == _rows(tmp_path / "full" / "stiffness.csv")
+        losses = json.loads((out / "run.json").read_text())["solver"].get("worker_losses") or []
+        if f"worker process {killed} died" in stderr:
+            assert [x["pid"] for x in losses] == [killed]
+            reported = True
+            break
+        assert losses == []                        # killed while idle: nothing lost, nothing to report
+    assert reported, "four kills in a row landed on an idle worker"
