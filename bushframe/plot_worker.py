@@ -13,8 +13,9 @@ Protocol: the parent writes one pickled request to the worker's stdin and
 closes it (:meth:`PlotWorker.submit`, as soon as the sweep has finished, so
 that the drawing overlaps with writing the other outputs); the worker writes
 ``b"OK"`` plus the PNG bytes (or ``b"ER"`` plus a message) to stdout and
-exits. While it waits, the worker draws a small figure once, which loads
-the fonts. A worker whose parent disappears sees its stdin close and exits.
+exits. While it waits, the worker draws the figure once with stand-in
+curves (:func:`prepared_figure`: fonts, ticks and text caches), then draws
+the request's curves into it. A worker whose parent disappears sees its stdin close and exits.
 ``BUSHFRAME_PLOT_WORKER=0`` disables the worker, and so does a process
 restricted to one CPU (nothing would run in parallel).
 

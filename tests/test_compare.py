@@ -257,14 +257,25 @@ class _DeferredExecutor:
         return [fut]
 
 
+class _Free:
+    """A stand-in model with ``n`` free parameters."""
+
+    def __init__(self, n):
+        self.parameters = self
+        self.n = n
+
+    def free(self):
+        return [f"p{k}" for k in range(self.n)]
+
+
 def test_schedule_runs_folds_of_the_slowest_fit_first_and_every_task_once(monkeypatch):
     """The task order of a parallel comparison (fits by free parameters, folds by their fit's time, write-ups
     first), with the fitter replaced by stand-ins that say how long they took."""
     fit_s = {"a": 1.0, "b": 9.0, "c": 4.0}
     n_vary = {"a": 3, "b": 8, "c": 5}
-    monkeypatch.setattr(schedule, "_n_vary", lambda job: n_vary[job.path])
+    monkeypatch.setattr(schedule, "_load", lambda job: _Free(n_vary[job.path]))
     monkeypatch.setattr(schedule, "fit_candidate", lambda job: f"fit-{job.path}")
-    monkeypatch.setattr(schedule, "fold_jobs_of", lambda job, full: [(job.path, k) for k in range(2)])
+    monkeypatch.setattr(schedule, "fold_jobs_of", lambda job, full, model: [(job.path, k) for k in range(2)])
     monkeypatch.setattr(schedule, "_fold", lambda job: f"fold-{job[0]}{job[1]}")
     monkeypatch.setattr(schedule, "finish_candidate",
                         lambda job, full, folds, t_fit, t_folds: (job.path, full, list(folds), t_fit, t_folds))

@@ -9,12 +9,12 @@ the fit RMS, the number of free parameters, AIC and BIC from the residuals
 (:mod:`bushframe.compare.candidate`), bound hits, poorly determined
 combinations and the solver's physical warnings at the measured points.
 """
-from .candidate import CandidateJob, CandidateResult, evaluate_candidate, information_criteria, summarise_warnings
+from .candidate import CandidateJob, CandidateResult, information_criteria, summarise_warnings
 from .driver import Comparison, compare, rank
-from .folds import Fold, Folds, cross_validate_candidate
+from .folds import Fold, Folds, folds_of
 from .report import (cv_gap, predictions_figure_png, ranking_csv_text, ranking_figure_png, ranking_rows, report_markdown,
                      write_comparison)
 
-__all__ = ["CandidateJob", "CandidateResult", "Comparison", "cv_gap", "Fold", "Folds", "compare", "cross_validate_candidate",
-           "evaluate_candidate", "information_criteria", "predictions_figure_png", "rank", "ranking_csv_text",
+__all__ = ["CandidateJob", "CandidateResult", "Comparison", "cv_gap", "Fold", "Folds", "compare", "folds_of",
+           "information_criteria", "predictions_figure_png", "rank", "ranking_csv_text",
            "ranking_figure_png", "ranking_rows", "report_markdown", "summarise_warnings", "write_comparison"]

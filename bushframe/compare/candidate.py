@@ -1,11 +1,13 @@
 """One candidate of a comparison: its fit, its cross-validation, its information criterion and warnings.
 
-:func:`evaluate_candidate` runs in a worker process (or in this one): it
-loads the model file, fits it to the data with the fitter's defaults,
-cross-validates it across amplitudes (:mod:`bushframe.compare.folds`),
-writes ``<out>/<model name>/`` (``fitted.yaml``, ``fit.json`` with the cross-validation,
-``fit.png``, ``cv.png``)
-and returns a :class:`CandidateResult`, small and picklable.
+:func:`fit_candidate` fits the model file to the data with the fitter's
+defaults, :func:`fold_jobs_of` makes its cross-validation folds (fits to all
+amplitudes but one, :func:`bushframe.fit.crossval.run_fold`), and
+:func:`finish_candidate` predicts the left-out amplitudes, writes
+``<out>/<model name>/`` (``fitted.yaml``, ``fit.json`` with the
+cross-validation, ``fit.png``, ``cv.png``) and returns a
+:class:`CandidateResult`, small and picklable. Each is a task of
+:mod:`bushframe.compare.schedule`, in a worker process or in this one.
 
 Information criterion. With ``m`` real residuals (real and imaginary part
 of every measured point, each ``(K_model - K_meas) / K0``), their sum of
@@ -27,8 +29,8 @@ import numpy as np
 
 from ..parameters import amplitude_key
 
-__all__ = ["CandidateJob", "CandidateResult", "evaluate_candidate", "finish_candidate", "fit_candidate", "fold_jobs_of",
-           "information_criteria", "summarise_warnings"]
+__all__ = ["CandidateJob", "CandidateResult", "finish_candidate", "fit_candidate", "fold_jobs_of", "information_criteria",
+           "summarise_warnings"]
 
 
 @dataclass
@@ -189,13 +191,13 @@ def fit_candidate(job: CandidateJob):
     return fit(load_model(job.path), job.data, **job.fit_kwargs)
 
 
-def fold_jobs_of(job: CandidateJob, full) -> list:
+def fold_jobs_of(job: CandidateJob, full, model=None) -> list:
     """The candidate's cross-validation folds as jobs of :func:`bushframe.fit.crossval.run_fold` (amplitude order),
-    each started from the fit to all amplitudes ``full``."""
+    each started from the fit to all amplitudes ``full`` (``model``: the candidate's model file, loaded)."""
     from ..fit.crossval import fold_jobs  # noqa: PLC0415
     from ..model import load_model  # noqa: PLC0415
 
-    return fold_jobs(load_model(job.path), job.data, full, job.fit_kwargs)
+    return fold_jobs(model if model is not None else load_model(job.path), job.data, full, job.fit_kwargs)
 
 
 def finish_candidate(job: CandidateJob, full, fold_fits: list, fit_seconds: float = 0.0,
@@ -242,14 +244,3 @@ def finish_candidate(job: CandidateJob, full, fold_fits: list, fit_seconds: floa
         bound_hits=bounds, poorly_determined=poorly, held=held, warnings=warnings, fit_warnings=fit_warnings,
         folds=folds, cv_implementation=folds.implementation,
         elapsed_s=fit_seconds + fold_seconds + time.perf_counter() - t0, K0=full.K0, success=bool(full.success))
-
-
-def evaluate_candidate(job: CandidateJob) -> CandidateResult:
-    """Fit, cross-validate and write one candidate in this process (see the module docstring)."""
-    from ..fit.crossval import run_fold  # noqa: PLC0415
-
-    t0 = time.perf_counter()
-    full = fit_candidate(job)
-    t1 = time.perf_counter()
-    fold_fits = [run_fold(j) for j in fold_jobs_of(job, full)]
-    return finish_candidate(job, full, fold_fits, t1 - t0, time.perf_counter() - t1)

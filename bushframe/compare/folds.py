@@ -1,12 +1,11 @@
 """Leave-one-amplitude-out cross-validation of one candidate, as the comparison needs it.
 
-:func:`cross_validate_candidate` runs the fitter's cross-validation
-(:func:`bushframe.fit.crossval.cross_validate`, ``start="fit"``): for each
-amplitude, a fit to the other amplitudes started from the fit to all of them,
-then the prediction of the left-out amplitude by that fold's model (a table
-entry at the left-out amplitude, such as IV-2's ``A_x@2mm``, interpolated in
-amplitude from the fold's fitted entries). It keeps what the ranking and the
-figures need as a :class:`Folds`.
+:func:`folds_of` keeps what the ranking and the figures need of the fitter's
+cross-validation (:mod:`bushframe.fit.crossval`, folds started from the fit
+to all amplitudes): for each amplitude, the prediction of the left-out
+amplitude by a fit to the others (a table entry at the left-out amplitude,
+such as IV-2's ``A_x@2mm``, interpolated in amplitude from the fold's fitted
+entries), as a :class:`Folds`.
 """
 from __future__ import annotations
 
@@ -14,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Fold", "Folds", "cross_validate_candidate", "folds_of"]
+__all__ = ["Fold", "Folds", "folds_of"]
 
 
 @dataclass
@@ -71,33 +70,6 @@ class Folds:
         if not vals or any(v is None for v in vals):
             return None
         return float(np.mean(vals))
-
-
-def cross_validate_candidate(model, data, full_fit, fit_kwargs: dict) -> tuple[Folds, object]:
-    """Leave-one-amplitude-out cross-validation of ``model`` on ``data``, starting from ``full_fit``.
-
-    Parameters
-    ----------
-    model : Model
-        The candidate as given (start values, bounds, ``vary`` flags).
-    data : MeasuredData
-        At least two amplitudes.
-    full_fit : FitResult
-        The fit to all amplitudes (every fold starts from it).
-    fit_kwargs : dict
-        What the full fit was given (``method``, ``K0``, ...).
-
-    Returns
-    -------
-    folds : Folds
-        Small and picklable.
-    cv : CrossValidation
-        The fitter's result (for :func:`~bushframe.fit.write_fit`'s ``cross_validation``).
-    """
-    from ..fit.crossval import cross_validate  # noqa: PLC0415
-
-    cv = cross_validate(model, data, full_fit=full_fit, start="fit", workers=1, **fit_kwargs)
-    return folds_of(cv), cv
 
 
 def folds_of(cv) -> Folds:

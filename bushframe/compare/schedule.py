@@ -88,10 +88,12 @@ class DaskExecutor:
 
 
 class _Candidate:
-    """Where one candidate stands: its fit, its fold fits as they arrive, and the time its tasks took."""
+    """Where one candidate stands: its model, its fit, its fold fits as they arrive, the time its tasks took."""
 
-    def __init__(self, job: CandidateJob, n_vary: int):
-        self.job, self.n_vary = job, n_vary
+    def __init__(self, job: CandidateJob):
+        self.job = job
+        self.model = _load(job)
+        self.n_vary = len(self.model.parameters.free()) if self.model is not None else 0
         self.full = None
         self.fit_s = 0.0
         self.fold_fits: list = []
@@ -99,13 +101,14 @@ class _Candidate:
         self.folds_left = 0
 
 
-def _n_vary(job: CandidateJob) -> int:
+def _load(job: CandidateJob):
+    """The candidate's model (for the order of the fits and its folds' jobs), None if the file does not load."""
     from ..model import load_model  # noqa: PLC0415
 
     try:
-        return len(load_model(job.path).parameters.free())
-    except Exception:  # noqa: BLE001 - only an ordering hint: the fit task reports a bad file
-        return 0
+        return load_model(job.path)
+    except Exception:  # noqa: BLE001 - the fit task loads it again and reports the bad file
+        return None
 
 
 def run_candidates(jobs_list: list[CandidateJob], executor, slots: int = 1, log=None) -> list:
@@ -120,7 +123,7 @@ def run_candidates(jobs_list: list[CandidateJob], executor, slots: int = 1, log=
     log : callable, optional
         Called with each finished candidate's result.
     """
-    cands = [_Candidate(j, _n_vary(j)) for j in jobs_list]
+    cands = [_Candidate(j) for j in jobs_list]
     ready = [(FIT, -c.n_vary, i, None) for i, c in enumerate(cands)]
     out: dict = {}
     running: dict = {}
@@ -153,7 +156,7 @@ def _on_done(kind: int, cand: _Candidate, i: int, payload, value, out: dict, log
     result, seconds = value
     if kind == FIT:
         cand.full, cand.fit_s = result, seconds
-        folds = fold_jobs_of(cand.job, result)
+        folds = fold_jobs_of(cand.job, result, cand.model)
         cand.fold_fits = [None] * len(folds)
         cand.folds_left = len(folds)
         return [(FOLD, -seconds, i, (k, job)) for k, job in enumerate(folds)] or [(FINISH, 0.0, i, None)]

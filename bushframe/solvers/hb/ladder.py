@@ -49,15 +49,24 @@ def _next_refinement(refined, mres, hres, H, M) -> np.ndarray:
     return out
 
 
-def _refined_level(kind, H, M, spm: int):
-    """``(H2, M2)`` after refinement ``kind`` from ``(H, M)`` (harmonics keep ``M >= spm H``, ``M >= 2H + 2``)."""
+def _refined_level(kind, H, M, spm: int, Hmax: int, Mmax: int):
+    """``(H2, M2)`` after refinement ``kind`` from ``(H, M)`` (harmonics keep ``M >= spm H``, ``M >= 2H + 2``).
+
+    A doubling that would pass a limit (``Hmax``, ``Mmax``) goes to the limit instead when that is at least
+    1.5 times the level (``max_harmonics = 128`` is a level, not only 80 after 5, 10, 20, 40): the change of
+    ``K`` from there still estimates the error, as after a doubling. Otherwise the level returned lies
+    beyond the limit (the row is unresolved).
+    """
     kind, H, M = np.asarray(kind), np.asarray(H), np.asarray(M)
     H2 = np.where(kind == REFINE_M, H, 2 * H)
+    H2 = np.where((H2 > Hmax) & (2 * Hmax >= 3 * H), Hmax, H2)
     M2 = np.where(kind == REFINE_H, M, 2 * M)
-    low = M2 < np.maximum(spm * H2, 2 * H2 + 2)
+    need = np.maximum(spm * H2, 2 * H2 + 2)
+    low = M2 < need
     while np.any(low):
         M2 = np.where(low, 2 * M2, M2)
-        low = M2 < np.maximum(spm * H2, 2 * H2 + 2)
+        low = M2 < need
+    M2 = np.where((M2 > Mmax) & (2 * Mmax >= 3 * M) & (Mmax >= need), Mmax, M2)
     return H2, M2
 
 
@@ -229,14 +238,8 @@ class _Ladder:
     def _move(self, rows, kind) -> None:
         """Rows to their next level, their solutions embedded there; beyond the limits: unresolved."""
         H, M = self.lvH[rows], self.lvM[rows]
-        spm = int(self.settings.samples_per_harmonic)
-        H2, M2 = _refined_level(kind, H, M, spm)
-        # a row below a limit that doubling would pass goes to the limit itself (max_harmonics = 128 is a
-        # level, not only 80 after 5, 10, 20, 40): its change of K from there is the check, as after doubling
-        # (at least 1.5 times the level it comes from, so that the change stays an estimate of the error)
-        H2 = np.where((H2 > self.Hmax) & (2 * self.Hmax >= 3 * H), self.Hmax, H2)
-        M2 = np.where((M2 > self.Mmax) & (2 * self.Mmax >= 3 * M), self.Mmax, M2)
-        over = (H2 > self.Hmax) | (M2 > self.Mmax) | (M2 < np.maximum(spm * H2, 2 * H2 + 2))
+        H2, M2 = _refined_level(kind, H, M, int(self.settings.samples_per_harmonic), self.Hmax, self.Mmax)
+        over = (H2 > self.Hmax) | (M2 > self.Mmax)
         for q in np.flatnonzero(over):
             b = rows[q]
             self.reason[b] = self._unresolved(b, kind[q], H[q], M[q], H2[q])
