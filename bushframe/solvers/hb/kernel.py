@@ -203,14 +203,18 @@ class _Kernel:
         return h, g, gp
 
     # ---------------------------------------------------------------- partials and elimination
-    def eliminate(self, rows: _Rows, ins: dict):
+    def eliminate(self, rows: _Rows, ins: dict, residual_only: bool = False):
         """Partials at the instants and ``G = r_y^-1 [r, r_z, r_d]``, kept sparse.
 
         Every entry is ``None`` (structurally zero), a per-row constant
         ``(R, 1)`` (or a float) or a per-instant array ``(R, M)``: element
         partials that do not vary over the period are compressed to ``(R, 1)``,
         so that what follows from them stays cheap (and their blocks of the
-        state Jacobian are scaled identities).
+        state Jacobian are scaled identities). With ``residual_only`` (rows
+        with residual scales) only the column ``G_r = r_y^-1 r`` is formed and
+        only the partials ``r_y`` needs (``hz``, ``hd`` then lack the state
+        and fractional columns): what a derivative in a parameter at fixed
+        ``(Z, Y)`` reads.
 
         Returns
         -------
@@ -230,16 +234,19 @@ class _Kernel:
         R, M = ins["FT"].shape
         n_s = self.n_s
         ep, u, v, d = ins["ep"], ins["u"], ins["v"], ins["d"]
+        residual_only = residual_only and rows.rscale is not None
         sources = {}
         b = {(i, 0): ins["r"][i] for i in range(self.m)}
-        for i, l, c in self.rz_entries:
+        for i, l, c in () if residual_only else self.rz_entries:
             b[(i, 1 + l)] = c
-        for k in self.partial_pos:
+        for k in self.vdep if residual_only else self.partial_pos:
             i = lay.mech[k]
             dk = d[self.frac_of[k]].reshape(-1) if k in self.frac_of else None
             fu, fv, fd = self.els[k].partials(ep[i], u[k].reshape(-1), v[k].reshape(-1), dk, None)
             if k in self.vdep:
                 sources[("fv", k)] = _compress(fv, R, M)
+            if residual_only:
+                continue
             fu = _compress(fu, R, M) if k in self.state_u else None
             if fu is not None:
                 for j, c in self.force_rows[k]:
@@ -255,7 +262,7 @@ class _Kernel:
             sources[("res", k)] = _compress(els[i].element.dpressure_drop(ep[i], qk.reshape(-1)), R, M)
         coef = self._coefficients(rows, sources)
         Jm, rzm = self._maxima(rows, coef, b) if rows.rscale is None else (None, None)
-        G = self._substitute(coef, b, R, M)
+        G = self._substitute(coef, b, R, M, 1 if residual_only else None)
         hz, hd, h_lin = self._rate_partials(ins, G, ep)
         return G, hz, hd, h_lin, Jm, rzm
 
@@ -284,19 +291,22 @@ class _Kernel:
                 rzm[:, i, col - 1] = _row_max(c, R)
         return Jm, rzm
 
-    def _substitute(self, coef: dict, b: dict, R: int, M: int) -> dict:
-        """``X = J^-1 b`` by forward substitution over the blocks, sparse (dense at vanishing pivots)."""
-        q = 1 + self.n_s + len(self.st.fe)
+    def _substitute(self, coef: dict, b: dict, R: int, M: int, q: int | None = None) -> dict:
+        """``X = J^-1 b`` by forward substitution over the blocks, sparse (dense at vanishing pivots).
+
+        ``q``: the columns of ``b`` solved for (default all, ``1 + n_s + nfe``).
+        """
+        q = 1 + self.n_s + len(self.st.fe) if q is None else q
         X: dict = {}
         for br, bc, prev in self.steps:
             if len(bc) > 1:
-                return self._substitute_dense(coef, b, R, M)
+                return self._substitute_dense(coef, b, R, M, q)
             r, c = br[0], bc[0]
             piv = coef[(r, c)]
             row = [v for (rr, _), v in coef.items() if rr == r]
             scale = np.max(np.abs(np.broadcast_arrays(*row)), axis=0) if len(row) > 1 else np.abs(piv)
             if np.any(np.abs(piv) <= 1e-13 * scale):
-                return self._substitute_dense(coef, b, R, M)
+                return self._substitute_dense(coef, b, R, M, q)
             inv = 1.0 / piv
             for j in range(q):
                 acc = b.get((r, j))
@@ -308,9 +318,9 @@ class _Kernel:
                     X[(c, j)] = acc * inv
         return X
 
-    def _substitute_dense(self, coef: dict, b: dict, R: int, M: int) -> dict:
+    def _substitute_dense(self, coef: dict, b: dict, R: int, M: int, q: int) -> dict:
         """:meth:`_substitute` with dense arrays: blocks larger than 1 x 1 and instants with a vanishing pivot."""
-        m, q = self.m, 1 + self.n_s + len(self.st.fe)
+        m = self.m
         A = np.zeros((R, M, m, m))
         for (i, j), c in coef.items():
             A[:, :, i, j] = c

@@ -77,7 +77,7 @@ class _Residual:
         return d
 
     def evaluate(self, rows: _Rows, Z: np.ndarray, Y: np.ndarray, H: int, jac: bool, full: bool = False,
-                 jacobian: bool = True) -> dict:
+                 jacobian: bool = True, residual_only: bool = False) -> dict:
         """Residuals, merit and (with ``jac``) the Newton system at the M instants.
 
         Returns a dict: ``Rs`` (R, n_s, N1) state residual with the invariants
@@ -94,13 +94,20 @@ class _Residual:
         ``F`` (n_mech, R, M) the element diagnostics read
         (:meth:`element_signals`). With ``jac`` and ``jacobian=False`` the
         elimination (``Reff``, ``Gt``) is made but the state Jacobian is not
-        formed (a chord step reuses an earlier one).
+        formed (a chord step reuses an earlier one); with ``residual_only`` as
+        well, the instants-last kernel forms only the column ``G_r`` of the
+        elimination (the other columns of ``Gt`` are then zero, ``hz`` and
+        ``hd`` incomplete): ``Reff`` and ``G_r`` are what the derivative in a
+        parameter at fixed ``(Z, Y)`` needs (:mod:`.sensitivity`).
         """
+        if residual_only and jacobian:
+            raise ValueError("residual_only needs jacobian=False (the state Jacobian reads every column)")
         if self.kernel is not None:
-            return self._evaluate_kernel(rows, Z, Y, H, jac, full, jacobian)
+            return self._evaluate_kernel(rows, Z, Y, H, jac, full, jacobian, residual_only)
         return self._evaluate_generic(rows, Z, Y, H, jac, full, jacobian)
 
-    def _evaluate_kernel(self, rows: _Rows, Z, Y, H: int, jac: bool, full: bool, jacobian: bool = True) -> dict:
+    def _evaluate_kernel(self, rows: _Rows, Z, Y, H: int, jac: bool, full: bool, jacobian: bool = True,
+                         residual_only: bool = False) -> dict:
         """:meth:`evaluate` by the instants-last :class:`~bushframe.solvers.hb.kernel._Kernel`."""
         kernel, structure = self.kernel, self.structure
         R, M = rows.R, Y.shape[1]
@@ -121,7 +128,7 @@ class _Residual:
         if not (jac or rows.rscale is None):
             out["phi"] = self.merit(rows, out)
             return out
-        G, hz, hd, h_lin, Jm, rzm = kernel.eliminate(rows, ins)
+        G, hz, hd, h_lin, Jm, rzm = kernel.eliminate(rows, ins, residual_only and jac)
         if rows.rscale is None:
             rows.rscale = self._scale_from(rows, Jm, rzm)
         out["phi"] = self.merit(rows, out)

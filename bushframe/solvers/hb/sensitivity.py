@@ -118,18 +118,20 @@ def _group(hb: _HB, prep, omega, amp, Z, Y, H: int, targets: dict, steps, centra
     big = {sg: _rows(hb, stacked_perturbation(asm, prep, targets, steps, sg), np.tile(omega, P), np.tile(amp, P))
            for sg in signs}
     Zt, Yt = np.tile(Z, (P, 1, 1)), np.tile(Y, (P, 1, 1))
-    # the perturbed evaluations eliminate y (Reff, Gt) but form no state Jacobian
-    e_p = hb.evaluate(big[1.0], Zt, Yt, H, jac=True, jacobian=False)
+    # the perturbed evaluations eliminate y for the residual only (Reff, G_r): no state Jacobian
+    e_p = hb.evaluate(big[1.0], Zt, Yt, H, jac=True, jacobian=False, residual_only=True)
     if central:
-        e_m = hb.evaluate(big[-1.0], Zt, Yt, H, jac=True, jacobian=False)
+        e_m = hb.evaluate(big[-1.0], Zt, Yt, H, jac=True, jacobian=False, residual_only=True)
+        g0_m = _residual_column(e_m, structure.m, P * R, M)
     else:
-        e_m = {"Reff": np.tile(ev["Reff"], (P, 1, 1)), "Gt": np.tile(ev["Gt"], (1, 1, P)) if structure.m else None}
+        e_m = {"Reff": np.tile(ev["Reff"], (P, 1, 1))}
+        g0_m = np.tile(_residual_column(ev, structure.m, R, M), (1, P))
     den = (2.0 if central else 1.0) * steps.reshape(P * R)                    # (P R,)
     dReff = (e_p["Reff"] - e_m["Reff"]) / den[:, None, None]                   # (P R, n_s, N1)
     dZ = _state_sensitivity(hb, rows, ev, dReff.reshape(P, R, n_s * N1), H, M).reshape(P * R, n_s, N1)
     dY = np.zeros((P * R, M, structure.m))
     if structure.m:
-        dG0 = (e_p["Gt"][:, 0, :] - e_m["Gt"][:, 0, :]) / np.repeat(den, M)[None, :]   # (m, P R M)
+        dG0 = (_residual_column(e_p, structure.m, P * R, M) - g0_m) / np.repeat(den, M)[None, :]   # (m, P R M)
         dY = _unknown_sensitivity(hb, rows, ev["Gt"], dG0, dZ, H, M, P)
     # dK along (dZ, dY, theta): differences of F_T at the instants
     h = steps.reshape(P * R)[:, None, None]
@@ -141,6 +143,17 @@ def _group(hb: _HB, prep, omega, amp, Z, Y, H: int, targets: dict, steps, centra
     dK = np.fft.rfft(dFT, axis=1)[:, 1] / X1
     good = np.all(np.isfinite(dZ.reshape(P * R, -1)), axis=1)
     return np.where(good, dK, np.nan).reshape(P, R)
+
+
+def _residual_column(ev: dict, m: int, R: int, M: int) -> np.ndarray:
+    """``G_r = r_y^-1 r`` (m, R M) of an evaluation: from its sparse entries where the kernel made it."""
+    if "_G" not in ev:
+        return ev["Gt"][:, 0, :]
+    out = np.zeros((m, R, M))
+    for (i, j), v in ev["_G"].items():
+        if j == 0:
+            out[i] = v
+    return out.reshape(m, R * M)
 
 
 def _state_sensitivity(hb: _HB, rows: _Rows, ev: dict, dReff, H: int, M: int) -> np.ndarray:
