@@ -262,7 +262,9 @@ def test_real_sigint_mid_chunk_keeps_finished_points(tmp_path, extra, how, recor
     When the signal must come is not known in advance (machine load): an
     uninterrupted run gives the whole duration, then the signal time is
     bisected between "nothing had finished" (at first: the start-up time,
-    imports and model file) and "the run had completed" until it lands while
+    imports and model file; a signal that kills the process before the
+    command has installed its handler also counts as too early) and "the run
+    had completed" until it lands while
     some but not all points have finished (SIGNAL_TRIES_PER_ROUND tries). A
     round that misses is retried with a fresh measurement (the load may have
     changed), SIGNAL_ROUNDS rounds in all, before the test skips; the skip
@@ -278,6 +280,12 @@ def test_real_sigint_mid_chunk_keeps_finished_points(tmp_path, extra, how, recor
             tries.append(f"{delay:.2f} s: rc {rc}")
             if rc == 0:
                 hi = delay
+            elif rc < 0 and "interrupted" not in stderr:
+                # killed by the signal's default action: it came before the command installed its handler
+                # (start-up on a loaded machine took longer than the measured one), too early like "before
+                # any point"
+                assert rc in (-signal.SIGINT, -signal.SIGTERM), stderr
+                lo = delay
             else:
                 assert rc == 130, stderr
                 assert "Traceback" not in stderr and "Warning" not in stderr, stderr

@@ -125,6 +125,14 @@ class _Kernel:
         ``x``, ``xdot`` (R, M), ``d`` (nf, R, M), ``u``, ``v``, ``F`` (n_mech, R, M), ``P`` (n_hyd, R, M),
         ``r`` (m, R, M), ``FT`` (R, M), ``h``, ``g``, ``gp`` (n_s, R, M) and the flat parameters ``ep``.
         """
+        ins = self.forces(rows, Z, Y, H)
+        z, y, F, P, ep = ins["z"], ins["y"], ins["F"], ins["P"], ins["ep"]
+        ins["r"] = self._residual(rows, z, y, ins["xdot"], F, P, ep)
+        ins["h"], ins["g"], ins["gp"] = self._rates(rows, z, y, P, ep, Y.shape[1])
+        return ins
+
+    def forces(self, rows: _Rows, Z: np.ndarray, Y: np.ndarray, H: int) -> dict:
+        """The part of :meth:`instants` up to the transmitted force: every key but ``r``, ``h``, ``g``, ``gp``."""
         st, lay, hb = self.st, self.lay, self.hb
         R, M = rows.R, Y.shape[1]
         ep = rows.flat(M, k0=False).eparams
@@ -151,15 +159,13 @@ class _Kernel:
             F[k] = np.reshape(self.els[k].force(ep[i], u[k].reshape(-1), vk, dk, None), (R, M))
         P = np.zeros((lay.n_hyd_nodes, R, M))
         P[1:] = y[lay.y_pressure]
-        r = self._residual(rows, z, y, vs, F, P, ep)
         FT = np.zeros((R, M))
         for k, s in self.ft_out:
             FT += s * F[k]
         for t, s in self.ft_tr:
             FT += (s * rows.prep.areas[:, t])[:, None] * (P[lay.tr_ha[t]] - P[lay.tr_hb[t]])
-        h, g, gp = self._rates(rows, z, y, P, ep, M)
-        return {"z": z, "zt": zt, "y": y, "x": xs, "xdot": vs, "d": d, "u": u, "v": v, "F": F, "P": P, "r": r,
-                "FT": FT, "h": h, "g": g, "gp": gp, "ep": ep}
+        return {"z": z, "zt": zt, "y": y, "x": xs, "xdot": vs, "d": d, "u": u, "v": v, "F": F, "P": P,
+                "FT": FT, "ep": ep}
 
     def _residual(self, rows: _Rows, z, y, xdot, F, P, ep) -> np.ndarray:
         """Algebraic residual (m, R, M): constant Jacobian, state coupling, excitation, element terms."""

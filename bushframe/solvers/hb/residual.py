@@ -77,7 +77,7 @@ class _Residual:
         return d
 
     def evaluate(self, rows: _Rows, Z: np.ndarray, Y: np.ndarray, H: int, jac: bool, full: bool = False,
-                 jacobian: bool = True, residual_only: bool = False) -> dict:
+                 jacobian: bool = True, residual_only: bool = False, force_only: bool = False) -> dict:
         """Residuals, merit and (with ``jac``) the Newton system at the M instants.
 
         Returns a dict: ``Rs`` (R, n_s, N1) state residual with the invariants
@@ -98,10 +98,15 @@ class _Residual:
         well, the instants-last kernel forms only the column ``G_r`` of the
         elimination (the other columns of ``Gt`` are then zero, ``hz`` and
         ``hd`` incomplete): ``Reff`` and ``G_r`` are what the derivative in a
-        parameter at fixed ``(Z, Y)`` needs (:mod:`.sensitivity`).
+        parameter at fixed ``(Z, Y)`` needs (:mod:`.sensitivity`). With
+        ``force_only`` (and not ``jac``) the kernel returns only ``FT`` (and
+        ``signals``): no residuals, no merit.
         """
         if residual_only and jacobian:
             raise ValueError("residual_only needs jacobian=False (the state Jacobian reads every column)")
+        if force_only and not jac and self.kernel is not None:
+            ins = self.kernel.forces(rows, Z, Y, H)
+            return {"FT": ins["FT"], "signals": ins}
         if self.kernel is not None:
             return self._evaluate_kernel(rows, Z, Y, H, jac, full, jacobian, residual_only)
         return self._evaluate_generic(rows, Z, Y, H, jac, full, jacobian)

@@ -135,8 +135,8 @@ def _group(hb: _HB, prep, omega, amp, Z, Y, H: int, targets: dict, steps, centra
         dY = _unknown_sensitivity(hb, rows, ev["Gt"], dG0, dZ, H, M, P)
     # dK along (dZ, dY, theta): differences of F_T at the instants
     h = steps.reshape(P * R)[:, None, None]
-    f_p = hb.evaluate(big[1.0], Zt + h * dZ, Yt + h * dY, H, jac=False)["FT"]
-    f_m = (hb.evaluate(big[-1.0], Zt - h * dZ, Yt - h * dY, H, jac=False)["FT"] if central
+    f_p = hb.evaluate(big[1.0], Zt + h * dZ, Yt + h * dY, H, jac=False, force_only=True)["FT"]
+    f_m = (hb.evaluate(big[-1.0], Zt - h * dZ, Yt - h * dY, H, jac=False, force_only=True)["FT"] if central
            else np.tile(ev["FT"], (P, 1)))
     dFT = (f_p - f_m) / den[:, None]
     X1 = -0.25j * np.tile(amp, P) * M                    # DFT coefficient of x = (amp/2) sin(w t)
