@@ -94,6 +94,20 @@ def test_hb_sensitivities_match_central_differences(name, far):
     assert not bad, bad
 
 
+def test_hb_sensitivities_through_the_assembler_match_central_differences(monkeypatch):
+    """Without the instants-last kernel (the path of networks with internal element states): the elimination
+    comes dense from the assembler and the sensitivities read it so."""
+    from bushframe.solvers.hb import machinery
+
+    made = []
+    monkeypatch.setattr(machinery, "_Kernel", lambda *a: made.append(a) and None)
+    errs = _relative_errors("IV-2", False)
+    assert made, "the kernel was not asked for: the monkeypatch did not reach the solver"
+    assert {"k_r", "eta_c", "mu_c", "xi_R", "A_x", "alpha_r", "sigma_c", "I_i"} <= set(errs)
+    bad = {k: v for k, v in errs.items() if not v < 1e-4}
+    assert not bad, bad
+
+
 def test_hb_sensitivities_planted_fault_is_caught(monkeypatch):
     """A wrong sign in the state sensitivity makes the comparison fail (the test can fail)."""
     from bushframe.solvers.hb import sensitivity as sens

@@ -132,7 +132,7 @@ def _group(hb: _HB, prep, omega, amp, Z, Y, H: int, targets: dict, steps, centra
     dY = np.zeros((P * R, M, structure.m))
     if structure.m:
         dG0 = (_residual_column(e_p, structure.m, P * R, M) - g0_m) / np.repeat(den, M)[None, :]   # (m, P R M)
-        dY = _unknown_sensitivity(hb, rows, ev["Gt"], dG0, dZ, H, M, P)
+        dY = _unknown_sensitivity(hb, rows, ev["_G"] if "_G" in ev else ev["Gt"], dG0, dZ, H, M, P)
     # dK along (dZ, dY, theta): differences of F_T at the instants
     h = steps.reshape(P * R)[:, None, None]
     f_p = hb.evaluate(big[1.0], Zt + h * dZ, Yt + h * dY, H, jac=False, force_only=True)["FT"]
@@ -172,20 +172,28 @@ def _state_sensitivity(hb: _HB, rows: _Rows, ev: dict, dReff, H: int, M: int) ->
     return x.transpose(2, 0, 1)
 
 
-def _unknown_sensitivity(hb: _HB, rows: _Rows, Gt, dG0, dZ, H: int, M: int, P: int) -> np.ndarray:
-    """``dY/dtheta = -(dG0 + G_z dz + G_d dd)`` (P R, M, m) at the instants."""
+def _unknown_sensitivity(hb: _HB, rows: _Rows, G, dG0, dZ, H: int, M: int, P: int) -> np.ndarray:
+    """``dY/dtheta = -(dG0 + G_z dz + G_d dd)`` (P R, M, m) at the instants.
+
+    ``G``: the elimination of the base point, sparse (the kernel's ``_G``: ``(unknown, column) -> value``)
+    or dense ``Gt`` (m, 1 + n_s + nfe, R M).
+    """
     structure = hb.structure
     R = rows.R
     m, n_s = structure.m, structure.n_s
-    corr = dG0.reshape(m, P, R * M).copy()
+    corr = dG0.reshape(m, P, R, M).copy()
+    cols = []                                             # the inputs of the columns 1, 2, ...: dz, then dd
     if n_s:
-        dz = _synth(dZ, M).reshape(P, R, n_s, M).transpose(2, 0, 1, 3).reshape(n_s, P, R * M)
-        for l in range(n_s):
-            corr += Gt[:, 1 + l, None, :] * dz[l][None]
+        cols += list(_synth(dZ, M).reshape(P, R, n_s, M).transpose(2, 0, 1, 3))
     if len(structure.fe):
         tiled = rows.take(np.tile(np.arange(R), P))
         dd = hb.frac_inputs(tiled, dZ, H, M, sel=structure.fe, with_x=False)          # (P R, nfe, M)
-        dd = dd.reshape(P, R, len(structure.fe), M).transpose(2, 0, 1, 3).reshape(len(structure.fe), P, R * M)
-        for j in range(len(structure.fe)):
-            corr += Gt[:, 1 + n_s + j, None, :] * dd[j][None]
+        cols += list(dd.reshape(P, R, len(structure.fe), M).transpose(2, 0, 1, 3))
+    if isinstance(G, dict):                               # the kernel's sparse entries: (R, M), (R, 1) or floats
+        for (i, j), v in G.items():
+            if j:
+                corr[i] += v * cols[j - 1]
+    else:
+        for j, col in enumerate(cols):
+            corr += G[:, 1 + j].reshape(m, 1, R, M) * col[None]
     return -corr.reshape(m, P * R * M).T.reshape(P * R, M, m)
