@@ -211,3 +211,57 @@ def test_hb_jacobian_warm(benchmark, warm):
     J = benchmark.pedantic(lambda: prob.jac(u0), rounds=3, iterations=1)
     assert np.all(np.isfinite(J))
     benchmark.extra_info.update(warm=warm, sets=len(u0), points=prob.ev.n)
+
+
+#: models of the sensitivity-cost benchmark: IV-1 (10 parameters) and the compare tutorial's dual-track variant (15)
+SENS_MODELS = {"IV-1": MODEL_DEFS / "IV-1.yaml",
+               "IV-2-dual-track": ROOT / "examples" / "variants" / "IV-2-dual-track.yaml"}
+
+
+@pytest.mark.parametrize("name", list(SENS_MODELS))
+@pytest.mark.parametrize("part", ["solve", "solve+sensitivities"])
+def test_hb_sensitivity_cost(benchmark, shared_results, name, part):
+    """What a fit evaluation costs: one warm HB solve of the shipped data's points at a fixed discretisation
+    (as the fitter's residual), alone and with ``dK/dtheta`` for every varied parameter; the ratio of the two
+    in this session is the price of the sensitivities. The sensitivities are checked against central
+    differences of warm re-solves of two parameters (outside the timed part)."""
+    benchmark.group = f"fit evaluation, {name} hb: solve vs solve with sensitivities"
+    model = load_model(SENS_MODELS[name])
+    d = load_measured(DATA)
+    keep = full_or_quick(slice(None), slice(0, None, 10))
+    amp, freq = d.amplitude_pp_m[keep], d.frequency_hz[keep]
+    asm = model.assembly()
+    vals = model.parameters.evaluate(amp)
+    prep = asm.prepare(vals, amp.size)
+    names = sorted({b for el in model.network.elements for b in el.bindings.values()
+                    if isinstance(b, str) and b in {e.name for e in model.parameters.entries() if e.vary}})
+    targets = {n: {i: k for i, el in enumerate(asm.network.elements) for k, b in el.bindings.items() if b == n}
+               for n in names}
+    cls = get_solver("hb")
+    first = cls(cls.Settings()).solve(asm, prep, freq, amp)
+    assert first.converged.all(), first.message
+    warm = cls(cls.Settings().replace(warm_refine=False, warm_fallback=False))
+    sens = targets if part == "solve+sensitivities" else None
+    res = benchmark.pedantic(lambda: warm.solve(asm, prep, freq, amp, start=first.state, sensitivities=sens),
+                             rounds=full_or_quick(5, 1), iterations=1, warmup_rounds=full_or_quick(1, 0))
+    assert res.converged.all(), res.message
+    seconds = benchmark.stats.stats.median if benchmark.stats else float("nan")
+    shared_results[("sens", name, part)] = seconds
+    benchmark.extra_info.update(parameters=len(names), points=int(amp.size), seconds=seconds)
+    base = shared_results.get(("sens", name, "solve"))
+    if sens is None:
+        return
+    if base:
+        benchmark.extra_info["ratio_to_solve"] = seconds / base
+        print(f"\n{name}: solve {base:.3f} s, with {len(names)} sensitivities {seconds:.3f} s, "
+              f"ratio {seconds / base:.2f}")
+    for n in names[:1] + names[-1:]:             # reference: central differences of warm re-solves
+        h = 1e-5
+        K = []
+        for sg in (1.0, -1.0):
+            v2 = dict(vals)
+            v2[n] = vals[n] * (1 + sg * h)
+            K.append(warm.solve(asm, asm.prepare(v2, amp.size), freq, amp, start=first.state).K)
+        fd = (K[0] - K[1]) / (2 * h * vals[n])
+        err = np.max(np.abs(res.sensitivities[n] - fd)) / np.max(np.abs(fd))
+        assert err < 1e-3, (n, err)

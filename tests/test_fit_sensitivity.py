@@ -52,9 +52,10 @@ def _used_names(m):
     return sorted({b for el in m.network.elements for b in el.bindings.values() if isinstance(b, str)})
 
 
-def _relative_errors(name, far, h=1e-5):
-    """Per parameter: max |dK_ift - dK_central| / max |dK_central| over the points."""
-    m = _model(name, far)
+def _relative_errors(name, far, h=1e-5, model=None):
+    """Per parameter: max |dK_ift - dK_central| / max |dK_central| over the points (``model``: instead of
+    the file ``name``)."""
+    m = model if model is not None else _model(name, far)
     asm = m.assembly()
     vals = m.parameters.evaluate(AMPS)
     prep = asm.prepare(vals, AMPS.size)
@@ -104,6 +105,43 @@ def test_hb_sensitivities_through_the_assembler_match_central_differences(monkey
     errs = _relative_errors("IV-2", False)
     assert made, "the kernel was not asked for: the monkeypatch did not reach the solver"
     assert {"k_r", "eta_c", "mu_c", "xi_R", "A_x", "alpha_r", "sigma_c", "I_i"} <= set(errs)
+    bad = {k: v for k, v in errs.items() if not v < 1e-4}
+    assert not bad, bad
+
+
+#: IV-1 with chamber wall 1 attached to the sleeve instead of the ground: the transmitted force then has a
+#: spring of a state (u = x - u_wall), a friction of an unknown velocity and a fractional damper of a state
+FORCE_PATH_VARIANT = """
+bushframe: 1
+name: IV-1-wall-on-sleeve
+extends: {base}
+network:
+  replace:
+    - {{name: wall1_spring, type: cubic_compliance_spring, between: [wall1, sleeve], A_c: A_c, V_c0: V_c0,
+       beta_C0: beta_C0, beta_C1: beta_C1, beta_C2: beta_C2, beta_C3: beta_C3}}
+    - {{name: wall1_damper, type: fractional_damper, between: [wall1, sleeve], eta: eta_c, alpha: alpha_c}}
+    - {{name: wall1_friction, type: tanh_friction, between: [wall1, sleeve], mu: mu_c, sigma: sigma_c}}
+"""
+
+
+def test_hb_sensitivities_of_a_transmitted_force_through_the_states(tmp_path, monkeypatch):
+    """The force's linearisation along (dZ, dY) (``_Kernel.force_change``) with every kind of term: the
+    partials f_u, f_v and f_d of elements in the transmitted force whose inputs move with the solution."""
+    from bushframe.solvers.hb import kernel as kernel_module
+
+    path = tmp_path / "variant.yaml"
+    path.write_text(FORCE_PATH_VARIANT.format(base=(MODELS / "IV-1.yaml").as_posix()), encoding="utf-8")
+    seen = []
+    real = kernel_module._Kernel.force_change
+
+    def spy(self, rows, force_partials, dz, dy, dd):
+        seen.append({k: tuple(v is not None for v in parts) for k, parts in force_partials.items()})
+        return real(self, rows, force_partials, dz, dy, dd)
+    monkeypatch.setattr(kernel_module._Kernel, "force_change", spy)
+    errs = _relative_errors("IV-1-wall-on-sleeve", False, model=load_model(path))
+    kinds = {i for call in seen for parts in call.values() for i, there in enumerate(parts) if there}
+    assert kinds == {0, 1, 2}, f"f_u, f_v, f_d not all exercised: {seen[:1]}"
+    assert {"k_r", "eta_c", "mu_c", "xi_R", "A_x", "alpha_c", "sigma_c", "I_i"} <= set(errs)
     bad = {k: v for k, v in errs.items() if not v < 1e-4}
     assert not bad, bad
 

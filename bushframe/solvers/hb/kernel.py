@@ -235,6 +235,9 @@ class _Kernel:
         Jm, rzm : ndarray (R, m, m), (R, m, n_s) or None
             ``max_j |dr/dy|`` and ``max_j |dr/dz|`` over the instants (only while
             the rows have no residual scales).
+        force_partials : dict
+            Position -> ``(fu, fv, fd)`` of the elements in the transmitted force whose
+            partials were evaluated (compressed like ``G``; what :meth:`force_change` reads).
         """
         lay = self.lay
         R, M = ins["FT"].shape
@@ -242,6 +245,8 @@ class _Kernel:
         ep, u, v, d = ins["ep"], ins["u"], ins["v"], ins["d"]
         residual_only = residual_only and rows.rscale is not None
         sources = {}
+        force_partials = {}
+        in_force = {k for k, _ in self.ft_out}
         b = {(i, 0): ins["r"][i] for i in range(self.m)}
         for i, l, c in () if residual_only else self.rz_entries:
             b[(i, 1 + l)] = c
@@ -262,6 +267,8 @@ class _Kernel:
             if fd is not None:
                 for j, c in self.force_rows[k]:
                     b[(j, 1 + n_s + self.fe_pos[k])] = c * fd
+            if k in in_force:
+                force_partials[k] = (fu, sources.get(("fv", k)), fd)
         els = self.asm.network.elements
         for k, i in enumerate(lay.res):
             qk = ins["y"][lay.y_res_flow[k]]
@@ -270,7 +277,43 @@ class _Kernel:
         Jm, rzm = self._maxima(rows, coef, b) if rows.rscale is None else (None, None)
         G = self._substitute(coef, b, R, M, 1 if residual_only else None)
         hz, hd, h_lin = self._rate_partials(ins, G, ep)
-        return G, hz, hd, h_lin, Jm, rzm
+        return G, hz, hd, h_lin, Jm, rzm, force_partials
+
+    def force_change(self, rows: _Rows, force_partials: dict, dz, dy, dd) -> np.ndarray:
+        """Change (n, M) of the transmitted force along changes of the states and unknowns, parameters fixed.
+
+        ``rows``: the n rows; ``force_partials``: :meth:`eliminate`'s of rows whose
+        samples repeat over these (n a multiple of them: the rows stacked
+        ``n / R`` times, as the sensitivities stack parameters); ``dz`` (n, n_s, M)
+        state, ``dy`` (n, M, m) unknown and ``dd`` (n, nfe, M) fractional-input
+        changes at the instants (the excitation fixed). The linearisation
+        ``sum_k s_k (f_u du + f_v dv + f_d dd)`` over the elements of the
+        transmitted force, plus the transformer pressures.
+        """
+        lay = self.lay
+        n, M = dy.shape[0], dy.shape[1]
+        out = np.zeros((n, M))
+        for k, s in self.ft_out:
+            parts = force_partials.get(k)
+            if parts is None:
+                continue
+            fu, fv, fd = (_stacked(v, n) for v in parts)
+            if fu is not None:
+                for l, c in self.u_entries[k]:
+                    out += (s * c) * fu * dz[:, l]
+            if fv is not None:
+                for node, c in enumerate(self.node_to_element[k]):
+                    if c != 0.0 and node >= 2:
+                        out += (s * c) * fv * dy[:, :, lay.y_velocity[node - 2]]
+            if fd is not None:
+                out += s * fd * dd[:, self.fe_pos[k]]
+        for t, s in self.ft_tr:
+            dp = np.zeros((n, M))
+            for node, sign in ((lay.tr_ha[t], 1.0), (lay.tr_hb[t], -1.0)):
+                if node >= 1:
+                    dp += sign * dy[:, :, lay.y_pressure[node - 1]]
+            out += (s * rows.prep.areas[:, t])[:, None] * dp
+        return out
 
     def _coefficients(self, rows: _Rows, sources: dict) -> dict:
         """Entries of the algebraic Jacobian ``(row, col) -> (R, 1) or (R, M)`` array."""
@@ -387,6 +430,13 @@ def _compress(v, R: int, M: int):
     if M > 1 and np.array_equal(a[:, 1:], a[:, :-1]):
         return a[:, :1].copy()
     return a
+
+
+def _stacked(v, n: int):
+    """A compressed partial of R rows (None, float, (R, 1) or (R, M)) repeated to n = p R rows."""
+    if v is None or np.ndim(v) == 0 or v.shape[0] == n:
+        return v
+    return np.tile(v, (n // v.shape[0], 1))
 
 
 def _add(a, b):

@@ -133,7 +133,7 @@ class _Residual:
         if not (jac or rows.rscale is None):
             out["phi"] = self.merit(rows, out)
             return out
-        G, hz, hd, h_lin, Jm, rzm = kernel.eliminate(rows, ins, residual_only and jac)
+        G, hz, hd, h_lin, Jm, rzm, force_partials = kernel.eliminate(rows, ins, residual_only and jac)
         if rows.rscale is None:
             rows.rscale = self._scale_from(rows, Jm, rzm)
         out["phi"] = self.merit(rows, out)
@@ -144,6 +144,8 @@ class _Residual:
         nfe = len(structure.fe)
         out = _Evaluation(out, Reff=Reff, _G=G, _shape=(structure.m, 1 + n_s + nfe, R, M), _hz=hz, _hd=hd,
                           _partial_shape=(n_s, nfe, R, M))
+        if not residual_only:
+            out["_force_partials"] = force_partials
         gp = ins["gp"].transpose(1, 2, 0)
         if not jacobian:
             return out

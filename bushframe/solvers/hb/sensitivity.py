@@ -129,16 +129,25 @@ def _group(hb: _HB, prep, omega, amp, Z, Y, H: int, targets: dict, steps, centra
     den = (2.0 if central else 1.0) * steps.reshape(P * R)                    # (P R,)
     dReff = (e_p["Reff"] - e_m["Reff"]) / den[:, None, None]                   # (P R, n_s, N1)
     dZ = _state_sensitivity(hb, rows, ev, dReff.reshape(P, R, n_s * N1), H, M).reshape(P * R, n_s, N1)
+    tiled = rows.take(np.tile(np.arange(R), P))
+    dz = _synth(dZ, M)                                                          # (P R, n_s, M)
+    dd = (hb.frac_inputs(tiled, dZ, H, M, sel=structure.fe, with_x=False) if len(structure.fe)
+          else np.zeros((P * R, 0, M)))                                         # (P R, nfe, M)
     dY = np.zeros((P * R, M, structure.m))
     if structure.m:
         dG0 = (_residual_column(e_p, structure.m, P * R, M) - g0_m) / np.repeat(den, M)[None, :]   # (m, P R M)
-        dY = _unknown_sensitivity(hb, rows, ev["_G"] if "_G" in ev else ev["Gt"], dG0, dZ, H, M, P)
-    # dK along (dZ, dY, theta): differences of F_T at the instants
-    h = steps.reshape(P * R)[:, None, None]
-    f_p = hb.evaluate(big[1.0], Zt + h * dZ, Yt + h * dY, H, jac=False, force_only=True)["FT"]
-    f_m = (hb.evaluate(big[-1.0], Zt - h * dZ, Yt - h * dY, H, jac=False, force_only=True)["FT"] if central
-           else np.tile(ev["FT"], (P, 1)))
-    dFT = (f_p - f_m) / den[:, None]
+        dY = _unknown_sensitivity(structure, ev["_G"] if "_G" in ev else ev["Gt"], dG0, dz, dd, R, M, P)
+    # dK along (dZ, dY, theta): F_T's change at fixed (Z, Y) plus, where the kernel gives the partials of the
+    # force's elements, its linearisation along (dZ, dY); else differences of F_T at the instants
+    if "_force_partials" in ev and not central:
+        dFT = ((e_p["FT"] - np.tile(ev["FT"], (P, 1))) / den[:, None]
+               + hb.kernel.force_change(tiled, ev["_force_partials"], dz, dY, dd))
+    else:
+        h = steps.reshape(P * R)[:, None, None]
+        f_p = hb.evaluate(big[1.0], Zt + h * dZ, Yt + h * dY, H, jac=False, force_only=True)["FT"]
+        f_m = (hb.evaluate(big[-1.0], Zt - h * dZ, Yt - h * dY, H, jac=False, force_only=True)["FT"] if central
+               else np.tile(ev["FT"], (P, 1)))
+        dFT = (f_p - f_m) / den[:, None]
     X1 = -0.25j * np.tile(amp, P) * M                    # DFT coefficient of x = (amp/2) sin(w t)
     dK = np.fft.rfft(dFT, axis=1)[:, 1] / X1
     good = np.all(np.isfinite(dZ.reshape(P * R, -1)), axis=1)
@@ -172,22 +181,19 @@ def _state_sensitivity(hb: _HB, rows: _Rows, ev: dict, dReff, H: int, M: int) ->
     return x.transpose(2, 0, 1)
 
 
-def _unknown_sensitivity(hb: _HB, rows: _Rows, G, dG0, dZ, H: int, M: int, P: int) -> np.ndarray:
+def _unknown_sensitivity(structure, G, dG0, dz, dd, R: int, M: int, P: int) -> np.ndarray:
     """``dY/dtheta = -(dG0 + G_z dz + G_d dd)`` (P R, M, m) at the instants.
 
     ``G``: the elimination of the base point, sparse (the kernel's ``_G``: ``(unknown, column) -> value``)
-    or dense ``Gt`` (m, 1 + n_s + nfe, R M).
+    or dense ``Gt`` (m, 1 + n_s + nfe, R M); ``dz`` (P R, n_s, M) and ``dd`` (P R, nfe, M): the state and
+    fractional-input sensitivities at the instants.
     """
-    structure = hb.structure
-    R = rows.R
     m, n_s = structure.m, structure.n_s
     corr = dG0.reshape(m, P, R, M).copy()
     cols = []                                             # the inputs of the columns 1, 2, ...: dz, then dd
     if n_s:
-        cols += list(_synth(dZ, M).reshape(P, R, n_s, M).transpose(2, 0, 1, 3))
+        cols += list(dz.reshape(P, R, n_s, M).transpose(2, 0, 1, 3))
     if len(structure.fe):
-        tiled = rows.take(np.tile(np.arange(R), P))
-        dd = hb.frac_inputs(tiled, dZ, H, M, sel=structure.fe, with_x=False)          # (P R, nfe, M)
         cols += list(dd.reshape(P, R, len(structure.fe), M).transpose(2, 0, 1, 3))
     if isinstance(G, dict):                               # the kernel's sparse entries: (R, M), (R, 1) or floats
         for (i, j), v in G.items():
