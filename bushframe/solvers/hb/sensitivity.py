@@ -10,9 +10,15 @@ and ``dY/dtheta = -(dG0/dtheta + G_z dz + G_d dd)`` with ``G0 = r_y^-1 r``.
 ``dReff/dtheta`` and ``dG0/dtheta`` are central differences of the residual
 in the parameter at fixed ``(Z, Y)`` (the residual is smooth in theta there:
 no solve, no discretisation change), all parameters of all rows in one
-batched evaluation per direction; the linear solves share ``J``. ``dK/dtheta``
-is then the directional derivative of ``K = F_1/X_1`` along
-``(dZ, dY, 1)``, which collects K's direct dependence on theta as well.
+batched evaluation per direction (the elimination there forms only the
+residual column ``G_r``); the linear solves share ``J``. ``dK/dtheta`` is
+then the directional derivative of ``K = F_1/X_1`` along ``(dZ, dY, 1)``:
+the change of the transmitted force in theta at fixed ``(Z, Y)`` (from the
+same batched evaluation) plus its linearisation along ``(dZ, dY)`` from the
+partials of the force's elements at the solution
+(:meth:`_Kernel.force_change <bushframe.solvers.hb.kernel._Kernel.force_change>`);
+without the instants-last kernel, and with ``central``, the force is
+evaluated at ``(Z, Y, theta) +- h (dZ, dY, 1)`` instead.
 
 The result is the derivative of the ``K`` the solver reports (that
 discretisation); it matches central differences of converged solutions at
