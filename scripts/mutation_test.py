@@ -88,7 +88,8 @@ SELECTIONS = (
     # FastHistory and 10000 into a 300000-sample n_max (4 of the 7.5 s per mutant)
     ("bushframe/gl/engines.py", "tests/test_gl.py tests/test_gl_edges.py tests/test_gl_memory.py "
                                 "-k 'not held_memory_follows_samples_pushed and not equal_through_growth_and_keep'"),
-    ("bushframe/gl", "tests/test_gl.py tests/test_gl_memory.py tests/test_gl_edges.py"),
+    # fast.py and buffers.py: every gl test, with FastHistory's budgets and bookkeeping (test_gl_fast.py)
+    ("bushframe/gl", "tests/test_gl.py tests/test_gl_memory.py tests/test_gl_edges.py tests/test_gl_fast.py"),
     # the residual: the HB tests that evaluate it at the instants and solve small batches (kernel against the
     # assembler path, linear exactness, internal states, invariants, failures), not the larger solves that
     # repeat them (the RK4/GL agreement, continuation, batch parts, k_tol, III = IV-0: 5.5 of the 7 s)
