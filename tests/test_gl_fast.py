@@ -14,7 +14,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import scipy.fft
-from test_gl import abs_sums
+from test_gl import abs_sums, push_with_drops
 
 import bushframe.gl.fast as fast_module
 from bushframe.gl import DirectHistory, FastHistory, make_history
@@ -176,7 +176,7 @@ def _chunk_rows(spy, s):
 
 
 @pytest.mark.parametrize("alpha", [0.4, np.array([0.3, 0.6, 0.9])], ids=["shared", "rows"])
-@pytest.mark.parametrize("chunk_bytes", [1, 2 * 16 * 1024, 8 * 2**20], ids=["row-chunks", "two-rows", "all-rows"])
+@pytest.mark.parametrize("chunk_bytes", [1, 2 * 16 * 1024 + 8192, 8 * 2**20], ids=["row-chunks", "two-rows", "all-rows"])
 def test_fast_memory_estimate_is_what_it_holds_at_n_max(alpha, chunk_bytes, monkeypatch):
     # n_max = 2000 < the first buffer's 4096 columns: at n_max the sample buffer (n_max + near - 1 columns,
     # the first near - 1 are the rest before t_0), the pending sums (n_max + 1), the weights (lags up to
@@ -317,3 +317,29 @@ def test_make_history_kind_from_a_runtime_string():
     assert type(make_history(0.5, 10**5, kind=auto)) is FastHistory
     assert type(make_history(0.5, 100, kind=auto)) is DirectHistory
     assert type(make_history(0.5, 100, kind=fast)) is FastHistory
+
+
+def test_near_sum_only_past_the_first_buffer():
+    # n_j < near over more samples than the first buffers hold (4096 columns): the sample buffer slides and
+    # the pending-sum buffer (all zero, no levels) is shifted at its end
+    rng = np.random.default_rng(29)
+    alpha = np.array([0.4, 1.1])
+    N, n_j = 5000, 6
+    u = rng.standard_normal((2, N))
+    e = FastHistory(alpha, N, n_j, near=16)
+    _assert_sums_equal(_push_all(e, u), _direct(alpha, u, n_j), u, alpha, n_j)
+    assert e._u_off > 0 and e._acc_off > 0
+
+
+@pytest.mark.parametrize("near", [2, 4])
+def test_orders_leave_while_the_weights_are_short(near):
+    # the smallest near (weights of `near` lags before the first level): rows leave after one sample and
+    # take an order with them; the remaining rows keep their own orders' weights
+    rng = np.random.default_rng(30)
+    alpha = np.array([0.2, 0.5, 0.9, 0.5])
+    u = rng.standard_normal((4, 40))
+    (t_dir,), rows = push_with_drops([DirectHistory(alpha, 40)], u, {1: [1, 3]})
+    (t_fast,), _ = push_with_drops([FastHistory(alpha, 40, near=near)], u, {1: [1, 3]})
+    assert list(rows) == [0, 2]
+    scale = abs_sums(u, alpha, None)[rows] + 1e-300
+    assert np.max(np.abs(t_fast[rows] - t_dir[rows]) / scale) < 1e-12
