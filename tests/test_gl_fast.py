@@ -176,8 +176,7 @@ def _chunk_rows(spy, s):
 
 
 @pytest.mark.parametrize("alpha", [0.4, np.array([0.3, 0.6, 0.9])], ids=["shared", "rows"])
-@pytest.mark.parametrize("chunk_bytes", [1, 2 * 15 * 1024, 2 * 16 * 1024 + 8192, 8 * 2**20],
-                         ids=["row-chunks", "one-row", "two-rows", "all-rows"])
+@pytest.mark.parametrize("chunk_bytes", [1, 30720, 33000, 8 * 2**20], ids=["row-chunks", "one-row", "two-rows", "all-rows"])
 def test_fast_memory_estimate_is_what_it_holds_at_n_max(alpha, chunk_bytes, monkeypatch):
     # n_max = 2000 < the first buffer's 4096 columns: at n_max the sample buffer (n_max + near - 1 columns,
     # the first near - 1 are the rest before t_0), the pending sums (n_max + 1), the weights (lags up to
