@@ -33,10 +33,12 @@ never evaluated (``from __future__ import annotations``) are skipped.
 It takes minutes to hours (seconds per mutant, the module's size times the
 operators): run it when the modules it covers change, not in every CI run.
 One process on a loaded 2-core machine took 6.5 min for ``bushframe/gl/weights.py``
-(344 mutants), 13.5 min for ``buffers.py`` (168), 12 min for ``engines.py`` (333)
-and 27 min for ``bushframe/solvers/hb/residual.py`` (750); ``fast.py`` (695) ran
-88 mutants in 6 min, so about 50 min for all of it. A ``--retest`` of the
-survivors against new tests takes 1-7 min per module.
+(344 mutants), 13.5 min for ``buffers.py`` (168), 12 min for ``engines.py`` (333),
+49 min for ``fast.py`` (695, with the selection of test_gl, test_gl_memory and
+test_gl_edges: 5.6 s per run unmutated; test_gl_fast, now in its selection, adds
+about 1.7 s) and 27 min for ``bushframe/solvers/hb/residual.py`` (750). A
+``--retest`` of the survivors against new tests takes 1-7 min per module
+(4.6 min for fast.py's 253 survivors against test_gl_fast).
 """
 from __future__ import annotations
 
