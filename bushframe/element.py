@@ -308,6 +308,17 @@ class MechanicalElement(Element):
             out.append((self.force(p, *args_p, z) - self.force(p, *args_m, z)) / (2 * hstep))
         return tuple(out)
 
+    def force_and_partials(self, p: Params, u, v, d, z):
+        """``(force, (dF/du, dF/dv, dF/dd))`` at the same inputs, for solvers that need both.
+
+        The default calls :meth:`force` and :meth:`partials`. Override it when
+        the two share work (the cubic-compliance spring solves one cubic for
+        both); the result must equal theirs (the ``hooks`` check of
+        :func:`bushframe.testing.check_element` compares them). ``v`` is given
+        even when the force does not depend on it.
+        """
+        return self.force(p, u, v, d, z), self.partials(p, u, v, d, z)
+
     def state_rhs(self, p: Params, u, v, d, z):
         """Time derivative of the internal states, shape ``(n_states, B)``."""
         raise NotImplementedError(f"{self.type_name} declares states but no state_rhs")

@@ -89,6 +89,12 @@ class CubicComplianceSpring(MechanicalElement):
         pr = self.pressure(p, u)
         return p["A_c"] ** 2 / cubic_compliance(pr, p["beta_C1"], p["beta_C2"], p["beta_C3"]), 0.0, 0.0
 
+    def force_and_partials(self, p, u, v, d, z):
+        """Force and tangent stiffness from one root of the cubic."""
+        pr = self.pressure(p, u)
+        A_c = p["A_c"]
+        return A_c * pr, (A_c ** 2 / cubic_compliance(pr, p["beta_C1"], p["beta_C2"], p["beta_C3"]), 0.0, 0.0)
+
     def impedance(self, p, s):
         u0 = 0.0 * p["A_c"]
         ku, _, _ = self.partials(p, u0, u0, None, None)

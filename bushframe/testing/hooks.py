@@ -7,6 +7,8 @@
 * ``uses_velocity`` (mechanical): a bool, ``False`` whenever ``depends_on``
   does not list ``"v"``, ``True`` for a batch when it is ``True`` for any
   of its rows, and when ``False`` the force is the same with ``v=None``;
+* ``force_and_partials`` (mechanical, where overridden): equal to ``force``
+  and ``partials`` at the same inputs;
 * ``diagnose``: ``None`` or an :class:`~bushframe.element.ElementDiagnosis`
   whose values are float arrays of the batch shape ``(B,)`` (NaN allowed,
   no infinity) and whose warnings are ``(B,)`` strings, each ``''`` or
@@ -41,6 +43,7 @@ def _check_hooks(ctx: _Ctx) -> CheckResult:
     _check_group_key(ctx, problems, notes)
     if ctx.role == "mechanical":
         _check_uses_velocity(ctx, problems, notes)
+        _check_force_and_partials(ctx, problems, notes)
     _check_diagnose(ctx, problems, notes)
     derivative = {"mechanical": (MechanicalElement, "partials"), "resistance": (ResistanceElement, "dpressure_drop"),
                   "inertance": (InertanceElement, "flow_partials")}.get(ctx.role)
@@ -153,6 +156,36 @@ def _check_uses_velocity(ctx: _Ctx, problems: list[str], notes: list[str]) -> No
             problems.append("uses_velocity() is False but the force differs when v is given")
     notes.append(f"uses_velocity: {bool(batch)} for the test parameters"
                  + ("" if _overrides(ctx.cls, MechanicalElement, "uses_velocity") else " (default: 'v' in depends_on)"))
+
+
+# ---------------------------------------------------------------------------
+# force_and_partials
+# ---------------------------------------------------------------------------
+
+def _check_force_and_partials(ctx: _Ctx, problems: list[str], notes: list[str]) -> None:
+    """An overridden ``force_and_partials`` equals ``force`` and ``partials`` at the same inputs."""
+    if not _overrides(ctx.cls, MechanicalElement, "force_and_partials"):
+        notes.append("force_and_partials: default (force and partials)")
+        return
+    el = ctx.el
+    B = 5
+    p = ctx.p(B, ctx.row_variants(B))
+    u, v, d, z, _ = _inputs(ctx, p, B)
+    got = _call(problems, "force_and_partials(p, u, v, d, z)", el.force_and_partials, p, u, v, d, z)
+    if got is None:
+        return
+    if not (isinstance(got, tuple) and len(got) == 2 and len(got[1]) == 3):
+        problems.append("force_and_partials() must return (force, (dF/du, dF/dv, dF/dd))")
+        return
+    F, parts = el.force(p, u, v, d, z), el.partials(p, u, v, d, z)
+    before = len(problems)
+    if not _close(got[0], F, 1e-12, 1e-300):
+        problems.append("force_and_partials(): its force differs from force() at the same inputs")
+    for name, a, b in zip(("dF/du", "dF/dv", "dF/dd"), got[1], parts):
+        if not _close(a, b, 1e-12, 1e-300):
+            problems.append(f"force_and_partials(): its {name} differs from partials() at the same inputs")
+    if len(problems) == before:
+        notes.append("force_and_partials: overridden, equal to force() and partials()")
 
 
 # ---------------------------------------------------------------------------

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...element import MechanicalElement
 from .fourier import _synth
 from .linalg import _solve_small
 from .structure import _Rows
@@ -58,6 +59,9 @@ class _Kernel:
         #: positions whose displacement depends on the states (their dF/du enters r_z)
         self.state_u = [k for k in range(nmech) if np.any(st.Cu[k] != 0.0)]
         self.partial_pos = sorted(set(self.state_u) | set(self.vdep))
+        #: positions differentiated by eliminate() whose element computes force and partials together
+        self.joint = {k for k in self.partial_pos
+                      if type(self.els[k]).force_and_partials is not MechanicalElement.force_and_partials}
         self.fe_pos = {st.fpos[f]: j for j, f in enumerate(st.fe)}
         self.u_entries = [[(l, c) for l, c in enumerate(st.Cu[k]) if c != 0.0] for k in range(nmech)]
         self.x_moves = [k for k in range(nmech) if st.cx[k] != 0.0]
@@ -118,20 +122,22 @@ class _Kernel:
         return steps
 
     # ---------------------------------------------------------------- instants
-    def instants(self, rows: _Rows, Z: np.ndarray, Y: np.ndarray, H: int) -> dict:
+    def instants(self, rows: _Rows, Z: np.ndarray, Y: np.ndarray, H: int, with_partials: bool = False) -> dict:
         """Everything at the M instants that does not need partials: states, unknowns, forces, residuals.
 
         Returns a dict of instants-last arrays: ``z`` (n_s, R, M), ``zt`` (R, n_s, M), ``y`` (m, R, M),
         ``x``, ``xdot`` (R, M), ``d`` (nf, R, M), ``u``, ``v``, ``F`` (n_mech, R, M), ``P`` (n_hyd, R, M),
-        ``r`` (m, R, M), ``FT`` (R, M), ``h``, ``g``, ``gp`` (n_s, R, M) and the flat parameters ``ep``.
+        ``r`` (m, R, M), ``FT`` (R, M), ``h``, ``g``, ``gp`` (n_s, R, M) and the flat parameters ``ep``;
+        ``with_partials``: also ``partials``, position -> ``(fu, fv, fd)`` of the elements
+        :meth:`eliminate` differentiates that give them with their force (``force_and_partials``).
         """
-        ins = self.forces(rows, Z, Y, H)
+        ins = self.forces(rows, Z, Y, H, with_partials)
         z, y, F, P, ep = ins["z"], ins["y"], ins["F"], ins["P"], ins["ep"]
         ins["r"] = self._residual(rows, z, y, ins["xdot"], F, P, ep)
         ins["h"], ins["g"], ins["gp"] = self._rates(rows, z, y, P, ep, Y.shape[1])
         return ins
 
-    def forces(self, rows: _Rows, Z: np.ndarray, Y: np.ndarray, H: int) -> dict:
+    def forces(self, rows: _Rows, Z: np.ndarray, Y: np.ndarray, H: int, with_partials: bool = False) -> dict:
         """The part of :meth:`instants` up to the transmitted force: every key but ``r``, ``h``, ``g``, ``gp``."""
         st, lay, hb = self.st, self.lay, self.hb
         R, M = rows.R, Y.shape[1]
@@ -152,11 +158,16 @@ class _Kernel:
         V[2:] = y[lay.y_velocity]
         v = np.matmul(self.node_to_element, V.reshape(lay.n_mech_nodes, R * M)).reshape(nmech, R, M)
         F = np.empty((nmech, R, M))
+        partials = {}
         for k in range(nmech):
             i = lay.mech[k]
             dk = d[self.frac_of[k]].reshape(-1) if k in self.frac_of else None
-            vk = v[k].reshape(-1) if k in self.vdep else None
-            F[k] = np.reshape(self.els[k].force(ep[i], u[k].reshape(-1), vk, dk, None), (R, M))
+            if with_partials and k in self.joint:
+                Fk, partials[k] = self.els[k].force_and_partials(ep[i], u[k].reshape(-1), v[k].reshape(-1), dk, None)
+            else:
+                vk = v[k].reshape(-1) if k in self.vdep else None
+                Fk = self.els[k].force(ep[i], u[k].reshape(-1), vk, dk, None)
+            F[k] = np.reshape(Fk, (R, M))
         P = np.zeros((lay.n_hyd_nodes, R, M))
         P[1:] = y[lay.y_pressure]
         FT = np.zeros((R, M))
@@ -165,7 +176,7 @@ class _Kernel:
         for t, s in self.ft_tr:
             FT += (s * rows.prep.areas[:, t])[:, None] * (P[lay.tr_ha[t]] - P[lay.tr_hb[t]])
         return {"z": z, "zt": zt, "y": y, "x": xs, "xdot": vs, "d": d, "u": u, "v": v, "F": F, "P": P,
-                "FT": FT, "ep": ep}
+                "FT": FT, "ep": ep, "partials": partials}
 
     def _residual(self, rows: _Rows, z, y, xdot, F, P, ep) -> np.ndarray:
         """Algebraic residual (m, R, M): constant Jacobian, state coupling, excitation, element terms."""
@@ -252,8 +263,11 @@ class _Kernel:
             b[(i, 1 + l)] = c
         for k in self.vdep if residual_only else self.partial_pos:
             i = lay.mech[k]
-            dk = d[self.frac_of[k]].reshape(-1) if k in self.frac_of else None
-            fu, fv, fd = self.els[k].partials(ep[i], u[k].reshape(-1), v[k].reshape(-1), dk, None)
+            given = ins["partials"].get(k)
+            if given is None:
+                dk = d[self.frac_of[k]].reshape(-1) if k in self.frac_of else None
+                given = self.els[k].partials(ep[i], u[k].reshape(-1), v[k].reshape(-1), dk, None)
+            fu, fv, fd = given
             if k in self.vdep:
                 sources[("fv", k)] = _compress(fv, R, M)
             if residual_only:

@@ -117,7 +117,7 @@ class _Residual:
         kernel, structure = self.kernel, self.structure
         R, M = rows.R, Y.shape[1]
         n_s = structure.n_s
-        ins = kernel.instants(rows, Z, Y, H)
+        ins = kernel.instants(rows, Z, Y, H, with_partials=jac and not residual_only)
         omega = rows.omega
         gt = ins["g"].transpose(1, 0, 2)
         Rg = _ddt(_analyse(gt, H), omega)
