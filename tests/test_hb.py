@@ -487,34 +487,3 @@ def test_the_harmonics_limit_is_a_level_of_the_ladder():
     near = run(model, amps[:1], freqs[:1], "hb", tight.replace(max_harmonics=100))   # 100 < 1.5 x 80
     assert not near.converged[0] and near.diagnostics["harmonics"][0] == 80
     assert "within max_harmonics = 100" in near.reasons()[0] and "between H = 40 and 80" in near.reasons()[0]
-
-
-def test_a_second_doubling_of_both_checks_harmonics_and_instants_at_once(monkeypatch):
-    """Rows whose K still changes after the first doubling (5, 40) -> (10, 80) (IV-1 at 0.1 mm, 11-14 Hz)
-    double H and M together once more, to (20, 160), and finish there when K settles: the same K as the
-    route through (10, 160) that refines the instants first (``BOTH_REFINEMENTS = 1``), one level fewer."""
-    import bushframe.solvers.hb.driver as driver
-    import bushframe.solvers.hb.ladder as ladder
-
-    model = load_model(MODEL_DEFS / "IV-1.yaml")
-    amps, freqs = np.array([0.1e-3]), np.array([11.0, 12.0, 14.0, 30.0])
-    real = driver._solve_level
-
-    def solve_and_record(levels):
-        def spy(hb, lad, rows, group, H, M, warm, freq):
-            levels.append((H, M, len(group)))
-            return real(hb, lad, rows, group, H, M, warm, freq)
-        monkeypatch.setattr(driver, "_solve_level", spy)
-        return run(model, amps, freqs, "hb", HBSettings())
-
-    levels2: list = []
-    two = solve_and_record(levels2)
-    monkeypatch.setattr(ladder, "BOTH_REFINEMENTS", 1)
-    levels1: list = []
-    one = solve_and_record(levels1)
-    assert two.converged.all() and one.converged.all()
-    assert list(two.diagnostics["harmonics"]) == [20, 20, 20, 10] == list(one.diagnostics["harmonics"])
-    assert [lv[:2] for lv in levels2] == [(5, 40), (10, 80), (20, 160)] and levels2[-1][2] == 3
-    assert [lv[:2] for lv in levels1] == [(5, 40), (10, 80), (10, 160), (20, 160)]
-    np.testing.assert_allclose(two.K, one.K, rtol=1e-12)
-    assert np.all(two.diagnostics["k_change"][:3] < 1e-3)

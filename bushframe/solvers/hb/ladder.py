@@ -1,11 +1,10 @@
 """The refinement ladder of HB: per-row bookkeeping of ``(H, M)`` until ``K`` settles (:class:`_Ladder`).
 
 A row starts with a Newton solve at ``(H0, M0)`` from the linear response,
-then moves up: its first refinements (:data:`BOTH_REFINEMENTS`) double ``H``
-and ``M`` together (a change of ``K`` below ``k_tol`` resolves both at once,
-which is the common case: two levels per row, three for a row that needs
-twice the harmonics), later ones refine ``M`` or ``H`` alone where ``K``
-still moves (:func:`_next_refinement`). Each finer level starts from
+then moves up: its first refinement doubles ``H`` and ``M`` together (a
+change of ``K`` below ``k_tol`` resolves both at once, which is the common
+case: two levels per row), later ones refine ``M`` or ``H`` alone where
+``K`` still moves (:func:`_next_refinement`). Each finer level starts from
 the coarser solution embedded there, so Newton takes about two iterations
 there. A refinement that would pass ``max_harmonics`` or ``max_samples``
 goes to the limit itself (the last level of a row may be less than a
@@ -28,23 +27,15 @@ _H_CHECK_RATIO = 16
 #: the Newton tolerance of a first level, relative to k_tol (see :meth:`_Ladder.tolerance`)
 COARSE_TOL_FRACTION = 0.01
 
-#: refinements that double H and M together before they are refined one at a time: a row whose K still
-#: changes after the first doubling usually needs twice the harmonics and instants, and one level
-#: (2H, 2M) checks both (IV-1's default sweep: 6 rows go (10, 80) -> (20, 160) instead of through
-#: (10, 160), K the same to 2e-15, 5 % less time)
-BOTH_REFINEMENTS = 2
-
-#: refinements: none yet, instants, harmonics, both (the first ones of a row), and done
+#: refinements: none yet, instants, harmonics, both (the first one of a row), and done
 NONE, REFINE_M, REFINE_H, REFINE_BOTH, DONE = 0, 1, 2, 3, -1
 
 
-def _next_refinement(refined, mres, hres, H, M, both=None) -> np.ndarray:
+def _next_refinement(refined, mres, hres, H, M) -> np.ndarray:
     """Next refinement per row: ``REFINE_BOTH``, ``REFINE_M``, ``REFINE_H`` or ``DONE``.
 
     The first refinement of a row doubles ``H`` and ``M`` together: a change
-    of ``K`` below ``k_tol`` resolves both at once; so does the next one of the
-    rows ``both`` (their last refinement doubled both and changed ``K`` by more
-    than ``k_tol``, :data:`BOTH_REFINEMENTS`). After a change above it,
+    of ``K`` below ``k_tol`` resolves both at once. After a change above it,
     instants are doubled first (the quadrature error of sharp element laws
     dominates) and the harmonic check is made once ``M`` has settled or is
     large enough (``M >= 16 H``) for the harmonic change not to be masked by
@@ -54,8 +45,6 @@ def _next_refinement(refined, mres, hres, H, M, both=None) -> np.ndarray:
     out = np.full(refined.shape, DONE)
     out[~hres] = REFINE_H
     out[~mres & (hres | (np.asarray(M) < _H_CHECK_RATIO * np.asarray(H)))] = REFINE_M
-    if both is not None:
-        out[np.asarray(both, dtype=bool) & ~(mres & hres)] = REFINE_BOTH
     out[~refined] = REFINE_BOTH
     return out
 
@@ -141,7 +130,6 @@ class _Ladder:
         self.lvM = np.full(B, M0)
         self.refined = np.zeros(B, dtype=bool)
         self.kind = np.full(B, NONE)
-        self.n_both = np.zeros(B, dtype=int)
         self.mres = np.zeros(B, dtype=bool)
         self.hres = np.zeros(B, dtype=bool)
         self.dk_M = np.full(B, np.nan)
@@ -240,9 +228,7 @@ class _Ladder:
 
     def _advance(self, rows, pos, K, signals) -> None:
         """Finish the rows whose ``K`` has settled in both directions, move the others up."""
-        both = (self.kind[rows] == REFINE_BOTH) & (self.n_both[rows] < BOTH_REFINEMENTS)
-        nxt = _next_refinement(self.refined[rows], self.mres[rows], self.hres[rows], self.lvH[rows], self.lvM[rows],
-                               both)
+        nxt = _next_refinement(self.refined[rows], self.mres[rows], self.hres[rows], self.lvH[rows], self.lvM[rows])
         done = nxt == DONE
         if np.any(done):
             self._finish(rows[done], K[done], pos[done], signals)
@@ -264,7 +250,6 @@ class _Ladder:
         if not len(rows):
             return
         self.kind[rows] = kind
-        self.n_both[rows] += kind == REFINE_BOTH
         self.fromH[rows] = np.where(H2 != H, H, self.fromH[rows])       # the last change of H (of M) came from
         self.fromM[rows] = np.where(M2 != M, M, self.fromM[rows])
         self.lvH[rows], self.lvM[rows] = H2, M2
@@ -293,7 +278,6 @@ class _Ladder:
         self.refined[rows] = False
         self.mres[rows] = self.hres[rows] = False
         self.kind[rows] = NONE
-        self.n_both[rows] = 0
         self.K_last[rows] = self.kchange[rows] = np.nan
         self.dk_M[rows] = self.dk_H[rows] = np.nan
         for b in rows:
