@@ -85,15 +85,18 @@ class CubicComplianceSpring(MechanicalElement):
     def force(self, p, u, v, d, z):
         return p["A_c"] * self.pressure(p, u)
 
+    @staticmethod
+    def _tangent(p, pr):
+        """Tangent stiffness ``A_c^2 / C(p)`` [N/m] at chamber pressure pr [Pa]."""
+        return p["A_c"] ** 2 / cubic_compliance(pr, p["beta_C1"], p["beta_C2"], p["beta_C3"])
+
     def partials(self, p, u, v, d, z):
-        pr = self.pressure(p, u)
-        return p["A_c"] ** 2 / cubic_compliance(pr, p["beta_C1"], p["beta_C2"], p["beta_C3"]), 0.0, 0.0
+        return self._tangent(p, self.pressure(p, u)), 0.0, 0.0
 
     def force_and_partials(self, p, u, v, d, z):
         """Force and tangent stiffness from one root of the cubic."""
         pr = self.pressure(p, u)
-        A_c = p["A_c"]
-        return A_c * pr, (A_c ** 2 / cubic_compliance(pr, p["beta_C1"], p["beta_C2"], p["beta_C3"]), 0.0, 0.0)
+        return p["A_c"] * pr, (self._tangent(p, pr), 0.0, 0.0)
 
     def impedance(self, p, s):
         u0 = 0.0 * p["A_c"]

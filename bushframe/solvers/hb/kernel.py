@@ -148,15 +148,8 @@ class _Kernel:
         d = hb.frac_inputs(rows, Z, H, M).transpose(1, 0, 2) if st.nf else np.zeros((0, R, M))
         y = np.ascontiguousarray(Y.transpose(2, 0, 1))             # (m, R, M)
         nmech = len(lay.mech)
-        # u = Cu z + cx x, v = Cv V (V: node velocities [0, xdot, y_velocity])
-        u = np.matmul(st.Cu, z.reshape(self.n_s, R * M)).reshape(nmech, R, M) if self.n_s else np.zeros((nmech, R, M))
-        for k in self.x_moves:
-            u[k] += st.cx[k] * xs
-        V = np.empty((lay.n_mech_nodes, R, M))
-        V[0] = 0.0
-        V[1] = vs
-        V[2:] = y[lay.y_velocity]
-        v = np.matmul(self.node_to_element, V.reshape(lay.n_mech_nodes, R * M)).reshape(nmech, R, M)
+        u = self._displacements(z, xs)
+        v = self._velocities(y, vs)
         F = np.empty((nmech, R, M))
         partials = {}
         for k in range(nmech):
@@ -168,15 +161,46 @@ class _Kernel:
                 vk = v[k].reshape(-1) if k in self.vdep else None
                 Fk = self.els[k].force(ep[i], u[k].reshape(-1), vk, dk, None)
             F[k] = np.reshape(Fk, (R, M))
-        P = np.zeros((lay.n_hyd_nodes, R, M))
-        P[1:] = y[lay.y_pressure]
-        FT = np.zeros((R, M))
+        P = self._pressures(y)
+        return {"z": z, "zt": zt, "y": y, "x": xs, "xdot": vs, "d": d, "u": u, "v": v, "F": F, "P": P,
+                "FT": self._transmitted(rows, F, P), "ep": ep, "partials": partials}
+
+    # the maps from the states and unknowns (instants last) to the element inputs, the node pressures and the
+    # transmitted force: shared by the evaluation and by its linearisation (force_change)
+    def _displacements(self, z: np.ndarray, xs: np.ndarray | None) -> np.ndarray:
+        """``u = C_u z + c_x x`` (n_mech, n, M) from the states z (n_s, n, M) and the excitation xs (or None)."""
+        nmech, (n, M) = len(self.lay.mech), z.shape[1:]
+        u = (np.matmul(self.st.Cu, z.reshape(self.n_s, n * M)).reshape(nmech, n, M) if self.n_s
+             else np.zeros((nmech, n, M)))
+        for k in self.x_moves if xs is not None else ():
+            u[k] += self.st.cx[k] * xs
+        return u
+
+    def _velocities(self, y: np.ndarray, xdot) -> np.ndarray:
+        """Relative velocities (n_mech, n, M) from the node velocities ``[0, xdot, y_velocity]``, y (m, n, M)."""
+        lay = self.lay
+        n, M = y.shape[1:]
+        V = np.empty((lay.n_mech_nodes, n, M))
+        V[0] = 0.0
+        V[1] = xdot
+        V[2:] = y[lay.y_velocity]
+        return np.matmul(self.node_to_element, V.reshape(lay.n_mech_nodes, n * M)).reshape(len(lay.mech), n, M)
+
+    def _pressures(self, y: np.ndarray) -> np.ndarray:
+        """Node pressures (n_hyd, n, M), the reference node 0 at zero, from the unknowns y (m, n, M)."""
+        P = np.zeros((self.lay.n_hyd_nodes,) + y.shape[1:])
+        P[1:] = y[self.lay.y_pressure]
+        return P
+
+    def _transmitted(self, rows: _Rows, F, P: np.ndarray) -> np.ndarray:
+        """``F_T`` (n, M) from the element forces ``F[k]`` of the force's elements and the node pressures P."""
+        lay = self.lay
+        FT = np.zeros(P.shape[1:])
         for k, s in self.ft_out:
             FT += s * F[k]
         for t, s in self.ft_tr:
             FT += (s * rows.prep.areas[:, t])[:, None] * (P[lay.tr_ha[t]] - P[lay.tr_hb[t]])
-        return {"z": z, "zt": zt, "y": y, "x": xs, "xdot": vs, "d": d, "u": u, "v": v, "F": F, "P": P,
-                "FT": FT, "ep": ep, "partials": partials}
+        return FT
 
     def _residual(self, rows: _Rows, z, y, xdot, F, P, ep) -> np.ndarray:
         """Algebraic residual (m, R, M): constant Jacobian, state coupling, excitation, element terms."""
@@ -304,30 +328,16 @@ class _Kernel:
         ``sum_k s_k (f_u du + f_v dv + f_d dd)`` over the elements of the
         transmitted force, plus the transformer pressures.
         """
-        lay = self.lay
-        n, M = dy.shape[0], dy.shape[1]
-        out = np.zeros((n, M))
-        for k, s in self.ft_out:
-            parts = force_partials.get(k)
-            if parts is None:
-                continue
-            fu, fv, fd = (_stacked(v, n) for v in parts)
-            if fu is not None:
-                for l, c in self.u_entries[k]:
-                    out += (s * c) * fu * dz[:, l]
-            if fv is not None:
-                for node, c in enumerate(self.node_to_element[k]):
-                    if c != 0.0 and node >= 2:
-                        out += (s * c) * fv * dy[:, :, lay.y_velocity[node - 2]]
-            if fd is not None:
-                out += s * fd * dd[:, self.fe_pos[k]]
-        for t, s in self.ft_tr:
-            dp = np.zeros((n, M))
-            for node, sign in ((lay.tr_ha[t], 1.0), (lay.tr_hb[t], -1.0)):
-                if node >= 1:
-                    dp += sign * dy[:, :, lay.y_pressure[node - 1]]
-            out += (s * rows.prep.areas[:, t])[:, None] * dp
-        return out
+        n = dy.shape[0]
+        dyt = dy.transpose(2, 0, 1)                               # (m, n, M)
+        du = self._displacements(dz.transpose(1, 0, 2), None)
+        dv = self._velocities(dyt, 0.0)
+        dF = {}
+        for k, _ in self.ft_out:
+            fu, fv, fd = (_stacked(v, n) for v in force_partials.get(k, (None, None, None)))
+            dF[k] = ((0.0 if fu is None else fu * du[k]) + (0.0 if fv is None else fv * dv[k])
+                     + (0.0 if fd is None else fd * dd[:, self.fe_pos[k]]))
+        return self._transmitted(rows, dF, self._pressures(dyt))
 
     def _coefficients(self, rows: _Rows, sources: dict) -> dict:
         """Entries of the algebraic Jacobian ``(row, col) -> (R, 1) or (R, M)`` array."""

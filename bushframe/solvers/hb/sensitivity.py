@@ -30,6 +30,7 @@ import numpy as np
 
 from ..perturbation import check_targets, sensitivity_steps, stacked_perturbation
 from .fourier import _synth
+from .kernel import dense_entries
 from .linalg import _blas_threads, _solve_small
 from .machinery import _HB
 from .settings import HBSettings
@@ -164,11 +165,7 @@ def _residual_column(ev: dict, m: int, R: int, M: int) -> np.ndarray:
     """``G_r = r_y^-1 r`` (m, R M) of an evaluation: from its sparse entries where the kernel made it."""
     if "_G" not in ev:
         return ev["Gt"][:, 0, :]
-    out = np.zeros((m, R, M))
-    for (i, j), v in ev["_G"].items():
-        if j == 0:
-            out[i] = v
-    return out.reshape(m, R * M)
+    return dense_entries({i: v for (i, j), v in ev["_G"].items() if j == 0}, (m,), R, M).reshape(m, R * M)
 
 
 def _state_sensitivity(hb: _HB, rows: _Rows, ev: dict, dReff, H: int, M: int) -> np.ndarray:

@@ -26,8 +26,8 @@ class HBSettings(SolverSettings):
         Relative change of ``K`` between consecutive refinements (of ``H`` or
         of ``M``) below which a row is resolved [-]: an estimate of K's
         error, not a bound. IV-1's default sweep against a converged
-        reference: largest error 3.8e-4 at the default 1e-3 (0.15 s CPU),
-        1.2e-4 at 1e-4 (0.54 s), 5.7e-6 at 1e-5 (1.2 s).
+        reference: largest error 3.8e-4 at the default 1e-3 (0.12 s CPU),
+        1.2e-4 at 1e-4 (0.40 s), 5.7e-6 at 1e-5 (0.93 s).
     newton_tol : float
         Newton stops when the estimated error of the unknowns, relative to
         each variable's oscillation amplitude, is below this [-].
