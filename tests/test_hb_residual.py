@@ -234,3 +234,71 @@ def test_residual_vanishes_at_the_transfer_function_response(name, kernel):
     assert np.all(ev["phi"] < 1e-24)
     Z2 = Z * 1.01                                      # off the solution the merit is not zero
     assert np.all(hb.evaluate(rows, Z2, hb.algebraic(rows, Z2, Y, H), H, jac=False)["phi"] > 1e-10)
+
+
+#: models whose state Jacobian has states to eliminate first (the wall displacements of II, IV-1 and IV-2; the
+#: internal-state network goes through the assembler path)
+SPLIT_CASES = [pytest.param(n, k, id=f"{n}-{'kernel' if k else 'assembler'}") for n in ("II", "IV-1", "IV-2")
+               for k in (True, False)] + [pytest.param("maxwell", False, id="maxwell-assembler")]
+
+
+def _split_of(name, kernel):
+    hb, rows, Z, Y = _setup(name, kernel)
+    ev = hb.evaluate(rows, Z, Y, H, jac=True)
+    split = ev["J_split"]
+    assert split is not None
+    return hb, ev["J"], split, Z.shape
+
+
+@pytest.mark.parametrize("name, kernel", SPLIT_CASES)
+def test_split_states_couple_each_harmonic_to_itself_and_not_to_one_another(name, kernel):
+    # the structure the split solve relies on, read off the assembled Jacobian: a row of a chosen state at
+    # harmonic k (cosine or sine) has entries in the columns of harmonic k only, and none in the columns of
+    # another chosen state
+    hb, J, split, (R, n_s, N1) = _split_of(name, kernel)
+    chosen = sorted(set((split.ca // N1).reshape(-1).tolist()))
+    assert chosen
+    for l in chosen:
+        for k in range(1, H + 1):
+            for row in (l * N1 + k, l * N1 + H + k):
+                allowed = np.zeros(n_s * N1, dtype=bool)
+                for s in range(n_s):
+                    if s == l or s not in chosen:
+                        allowed[[s * N1 + k, s * N1 + H + k]] = True
+                assert np.all(J[:, row, ~allowed] == 0.0), (l, k, row)
+                assert np.any(J[:, row, allowed] != 0.0)
+
+
+@pytest.mark.parametrize("name, kernel", SPLIT_CASES)
+def test_split_solve_equals_the_dense_solve(name, kernel):
+    hb, J, split, (R, n_s, N1) = _split_of(name, kernel)
+    b = np.random.default_rng(4).standard_normal((R, n_s * N1, 3))
+    want = np.linalg.solve(J, b)
+    got = split.solve(J, b)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-10 * np.max(np.abs(want)))
+
+
+def test_split_solve_falls_back_to_the_whole_system_where_a_block_is_singular():
+    # a zero 2 x 2 block (the row then reads only the other states) leaves J regular but the elimination
+    # impossible: that row is solved whole, the other rows still by the split
+    hb, J, split, (R, n_s, N1) = _split_of("IV-1", True)
+    J = J.copy()
+    r0, c = split.ca[0, 0], split.cb[0, 0]
+    J[0, r0, r0] = J[0, r0, c] = J[0, c, r0] = J[0, c, c] = 0.0
+    b = np.random.default_rng(5).standard_normal((R, n_s * N1, 1))
+    want = np.linalg.solve(J, b)
+    got = split.solve(J, b)
+    assert np.all(np.isfinite(got))
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-10 * np.max(np.abs(want)))
+
+
+def test_newton_steps_are_the_same_with_and_without_the_split():
+    hb, rows, Z, Y = _setup("IV-1", True)
+    ev = hb.evaluate(rows, Z, Y, H, jac=True)
+    dZ, dY, good = hb.step(rows, ev, H, M)
+    whole = dict(ev)
+    whole["J_split"] = None
+    dZw, dYw, goodw = hb.step(rows, whole, H, M)
+    assert good.all() and goodw.all()
+    np.testing.assert_allclose(dZ, dZw, rtol=0, atol=1e-10 * np.max(np.abs(dZw)))
+    np.testing.assert_allclose(dY, dYw, rtol=0, atol=1e-10 * np.max(np.abs(dYw)))

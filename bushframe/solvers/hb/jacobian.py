@@ -47,6 +47,10 @@ class _Jacobian:
         of the state rates at the instants; ``gp`` (R*M, n_s) or (R, M, n_s):
         ``dg/dz`` (any strides).
         """
+        return self.assemble_jacobian(rows, H, *self.sparse_partials(rows, M, hz4, hd4, gp))
+
+    def sparse_partials(self, rows: _Rows, M: int, hz4, hd4, gp):
+        """The dense partials of :meth:`jacobian` as the sparse ``hz``, ``hd``, ``com`` of :meth:`assemble_jacobian`."""
         structure = self.structure
         R, n_s = rows.R, structure.n_s
         hz = {(l, k): _as_entry(hz4[:, l, k]) for l in range(n_s) for k in range(n_s) if np.any(hz4[:, l, k])}
@@ -54,7 +58,42 @@ class _Jacobian:
               if np.any(hd4[:, l, j])}
         gpr = gp.reshape(R, M, n_s)
         com = {int(l): gpr[:, :, l] for l in np.flatnonzero(structure.is_com)}
-        return self.assemble_jacobian(rows, H, hz, hd, com)
+        return hz, hd, com
+
+    def harmonic_states(self, hz: dict, hd: dict) -> tuple:
+        """States to eliminate first from the state Newton system (:class:`~.linalg._HarmonicSplit`).
+
+        A candidate is a state that is not a compliance state and whose
+        eliminated rate partials (``hz``, ``hd`` as for
+        :meth:`assemble_jacobian`) are all constant over the period: its rows
+        hold ``D``, scaled identities and fractional factors ``Lambda`` only,
+        so each harmonic couples to itself. Of these, the states taken are
+        chosen in order so that none of them couples to another (in either
+        direction): each then has one 2 x 2 block per harmonic.
+        """
+        structure = self.structure
+        fe = structure.fe
+        varying = {l for (l, _), v in list(hz.items()) + list(hd.items()) if _varies(v)}
+        reads = {l: set() for l in range(structure.n_s)}
+        for (l, k) in hz:
+            reads[l].add(k)
+        for (l, j) in hd:
+            reads[l].update(int(k) for k in np.flatnonzero(structure.Cf[fe[j]]))
+        taken: list = []
+        for l in range(structure.n_s):
+            if structure.is_com[l] or l in varying:
+                continue
+            if any(k != l and k in reads[l] for k in taken) or any(l in reads[k] for k in taken):
+                continue
+            taken.append(l)
+        return tuple(taken)
+
+    def state_system(self, H: int, hz: dict, hd: dict):
+        """The split of the state Newton system (:class:`~.linalg._HarmonicSplit`), or None where none helps."""
+        states = self.harmonic_states(hz, hd)
+        if not states or H == 0:
+            return None
+        return self.structure.harmonic_split(H, states)
 
     def assemble_jacobian(self, rows: _Rows, H: int, hz: dict, hd: dict, com: dict) -> np.ndarray:
         """State Jacobian (R, n_s N1, n_s N1) from sparse partials.

@@ -113,6 +113,93 @@ class _TriSolve:
         return Xt
 
 
+class _HarmonicSplit:
+    """The state Newton system with the one-harmonic rows of some states eliminated first.
+
+    A state whose rows of the Jacobian hold only ``D``, scaled identities and
+    fractional factors (constant rate partials, not a compliance state)
+    couples the cosine and sine coefficients of each harmonic ``k >= 1`` to
+    those of the same harmonic only. Take such states ``S`` that do not
+    couple to one another: their rows at harmonic ``k`` read
+    ``A_lk [a, b]_lk + (the other states' a_k, b_k) = rhs`` with one 2 x 2
+    block ``A_lk`` per state and harmonic. Eliminating them leaves the Schur
+    complement on ``V`` (every coefficient of the other states and the means
+    of ``S``), a much smaller dense system; the ``S`` coefficients follow from
+    the 2 x 2 blocks. The states come from the partials
+    (:meth:`_Jacobian.state_system <bushframe.solvers.hb.jacobian._Jacobian.state_system>`).
+
+    Parameters
+    ----------
+    n_s, H : int
+        States and harmonics of the system ``(R, n_s (2H+1), n_s (2H+1))``.
+    states : sequence of int
+        The states ``S`` (one-harmonic rows, no coupling among them).
+    """
+
+    #: largest 1-norm condition number of a 2 x 2 block before a row is solved whole
+    MAX_CONDITION = 1e10
+    #: largest growth of the Schur complement over the Jacobian's entries before a row is solved whole
+    MAX_GROWTH = 1e8
+
+    def __init__(self, n_s: int, H: int, states):
+        N1 = 2 * H + 1
+        k = np.arange(1, H + 1)[None, :]
+        S = np.asarray(states, dtype=np.intp)
+        others = np.setdiff1d(np.arange(n_s), S)
+        #: flat indices (n_S, H) of the cosine and the sine coefficients of the states S
+        self.ca, self.cb = S[:, None] * N1 + k, S[:, None] * N1 + H + k
+        keep = np.ones(n_s * N1, dtype=bool)
+        keep[self.ca.reshape(-1)] = keep[self.cb.reshape(-1)] = False
+        #: flat indices of the unknowns V that stay
+        self.v = np.flatnonzero(keep)
+        #: flat indices (2 n_V, H) of the other states' cosine then sine coefficients of harmonic k, and their
+        #: positions in v
+        self.w = np.concatenate([others[:, None] * N1 + k, others[:, None] * N1 + H + k])
+        where = np.full(n_s * N1, -1)
+        where[self.v] = np.arange(len(self.v))
+        self.w_in_v = where[self.w]
+
+    def solve(self, J: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``J^-1 b`` for J (R, N, N), b (R, N, q) through the Schur complement on ``V``.
+
+        Rows with an ill-conditioned 2 x 2 block or a large growth of the
+        complement, and batches with a singular complement, are solved whole
+        (:func:`_solve_small`).
+        """
+        ca, cb, v, w, wv = self.ca, self.cb, self.v, self.w, self.w_in_v
+        a, p, c, d = J[:, ca, ca], J[:, ca, cb], J[:, cb, ca], J[:, cb, cb]      # the blocks [[a, p], [c, d]]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            det = a * d - p * c
+            cond = (np.maximum(np.abs(a) + np.abs(c), np.abs(p) + np.abs(d))
+                    * np.maximum(np.abs(d) + np.abs(c), np.abs(p) + np.abs(a)) / np.abs(det))
+            ia, ib, ic, id_ = d / det, -p / det, -c / det, a / det                  # (R, n_S, H)
+        ra, rb = J[:, ca[:, None, :], w[None]], J[:, cb[:, None, :], w[None]]    # (R, n_S, 2 n_V, H)
+        xa_w, xb_w = ia[:, :, None] * ra + ib[:, :, None] * rb, ic[:, :, None] * ra + id_[:, :, None] * rb
+        ba, bb = b[:, ca], b[:, cb]                                            # (R, n_S, H, q)
+        xa_b, xb_b = ia[..., None] * ba + ib[..., None] * bb, ic[..., None] * ba + id_[..., None] * bb
+        va, vb = J[:, v[:, None, None], ca[None]], J[:, v[:, None, None], cb[None]]   # (R, n_v, n_S, H)
+        schur = J[:, v[:, None], v[None, :]]
+        top = np.max([np.max(np.abs(e), axis=tuple(range(1, e.ndim))) for e in (a, p, c, d, ra, rb, va, vb)]
+                     + [np.max(np.abs(schur), axis=(1, 2))], axis=0)         # before the update: every entry of J
+        schur[:, :, wv] -= np.einsum("rvlh,rlwh->rvwh", va, xa_w) + np.einsum("rvlh,rlwh->rvwh", vb, xb_w)
+        rv = b[:, v] - np.einsum("rvlh,rlhq->rvq", va, xa_b) - np.einsum("rvlh,rlhq->rvq", vb, xb_b)
+        whole = ~((np.max(cond, axis=(1, 2)) <= self.MAX_CONDITION)
+                  & (np.max(np.abs(schur), axis=(1, 2)) <= self.MAX_GROWTH * top))
+        try:
+            xv = np.linalg.solve(np.where(whole[:, None, None], np.eye(len(v)), schur), rv)
+        except np.linalg.LinAlgError:
+            return _solve_small(J, b)
+        x = np.empty(b.shape)
+        x[:, v] = xv
+        xw = xv[:, wv]                                                          # (R, 2 n_V, H, q)
+        x[:, ca] = xa_b - np.einsum("rlwh,rwhq->rlhq", xa_w, xw)
+        x[:, cb] = xb_b - np.einsum("rlwh,rwhq->rlhq", xb_w, xw)
+        bad = np.flatnonzero(whole)
+        if len(bad):
+            x[bad] = _solve_small(J[bad], b[bad])
+        return x
+
+
 def _solve_small(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Batched ``A^-1 b``; rows with a singular A get a least-squares answer (NaN if hopeless)."""
     try:

@@ -65,7 +65,9 @@ class _Newton:
                 J, rhs = J.copy(), rhs.copy()
                 J[~good] = np.eye(N)
                 rhs[~good] = 0.0
-            dZ = _solve_small(J, rhs)[..., 0].reshape(R, structure.n_s, 2 * H + 1)
+            split = ev.get("J_split")
+            dZ = (_solve_small(J, rhs) if split is None else split.solve(J, rhs))[..., 0].reshape(
+                R, structure.n_s, 2 * H + 1)
         elif N:
             good &= (np.all(np.isfinite(ev["hz"]), axis=(1, 2, 3)) & np.all(np.isfinite(ev["hd"]), axis=(1, 2, 3))
                      & np.all(np.isfinite(ev["gp"]), axis=(1, 2)))
@@ -161,8 +163,9 @@ class _Newton:
             dZ, dY, good = self.step(sub, ev, H, M)
             step, dZ, dY = self._scaled_step(sub, dZ, dY, good)
             phi0 = ev["phi"]
-            # trial at the full step: rows about to converge need no Jacobian there
-            small = good & (step * step * 1e3 < tol)
+            # trial at the full step: rows that converge there if it is accepted (a tiny step, or an error
+            # estimate below tol: both known before the trial) need no Jacobian there
+            small = good & ((step * step * 1e3 < tol) | (_error_estimate(step, 1.0, prev[active]) < tol))
             big = np.flatnonzero(good & ~small)
             phi_t, FT_t, pm_t, evj, sig_t = self._trial(sub, Za, Ya, dZ, dY, H, M, small, big, capture)
             acc = good & ((phi_t <= (1.0 - 1e-4) * phi0) | (step < 10 * tol) | (phi_t < 1e-28))

@@ -85,7 +85,9 @@ class _Residual:
         ``Pmin`` (R,) lowest node pressure [Pa], ``phi`` (R,) merit and, with
         ``jac``, ``Reff`` (state residual after the elimination of y), ``Gt``
         (m, 1 + n_s + nfe, R*M) = ``r_y^-1 [r, r_z, r_d]`` (instants last) and
-        ``J`` (R, n_s N1, n_s N1) or, above ``dense_max`` unknowns, the
+        ``J`` (R, n_s N1, n_s N1) with ``J_split`` (the
+        :class:`~bushframe.solvers.hb.linalg._HarmonicSplit` its solves use,
+        or None) or, above ``dense_max`` unknowns, the
         eliminated partials ``hz`` (R, n_s, n_s, M), ``hd`` (R, n_s, nfe, M)
         and ``gp`` (R, M, n_s) for the matrix-free solve. With ``full`` also
         ``F`` (R*M, n_mech) element forces, ``P`` (R*M, n_hyd) node pressures
@@ -152,6 +154,7 @@ class _Residual:
         if n_s * (2 * H + 1) <= self.settings.dense_max:
             com = {int(l): ins["gp"][l] for l in np.flatnonzero(structure.is_com)}
             out["J"] = self.assemble_jacobian(rows, H, hz, hd, com)
+            out["J_split"] = self.state_system(H, hz, hd)
         else:
             out["gp"] = gp
             out["hz"], out["hd"]                       # built now: the matrix-free solve reads them
@@ -259,7 +262,9 @@ class _Residual:
         if not jacobian:
             return out
         if n_s * (2 * H + 1) <= self.settings.dense_max:
-            out["J"] = self.jacobian(rows, H, M, hz, hd, gp)
+            hz_s, hd_s, com = self.sparse_partials(rows, M, hz, hd, gp)
+            out["J"] = self.assemble_jacobian(rows, H, hz_s, hd_s, com)
+            out["J_split"] = self.state_system(H, hz_s, hd_s)
         else:
             out.update(hz=hz, hd=hd, gp=gp.reshape(R, M, n_s))
         return out

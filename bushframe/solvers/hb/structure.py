@@ -10,6 +10,7 @@ from dataclasses import replace
 import numpy as np
 
 from ...assembler import Assembly, Prepared
+from .linalg import _HarmonicSplit
 
 
 class _Structure:
@@ -50,6 +51,14 @@ class _Structure:
         self.zint = dict(asm.layout.z_internal)
         self.invariants = self._find_invariants()
         self._frac_maps: dict = {}
+        self._splits: dict = {}
+
+    def harmonic_split(self, H: int, states: tuple):
+        """The :class:`~bushframe.solvers.hb.linalg._HarmonicSplit` of ``H`` harmonics and ``states`` (cached)."""
+        got = self._splits.get((H, states))
+        if got is None:
+            got = self._splits[(H, states)] = _HarmonicSplit(self.n_s, H, states)
+        return got
 
     def frac_maps(self, sel: tuple | None):
         """``(Cf, cxf, indices)`` of the fractional elements ``sel`` (None: all), cached."""
@@ -258,4 +267,6 @@ def _ev_take(ev: dict, idx: np.ndarray, M: int) -> dict:
             out[k] = v[:2] + (len(idx), v[3])
         elif k == "_partial_shape":
             out[k] = v[:2] + (len(idx), v[3])
+        elif k == "J_split":
+            out[k] = v
     return out
