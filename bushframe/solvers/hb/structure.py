@@ -127,6 +127,10 @@ class _Structure:
         return out
 
 
+#: the length of the stride-0 views of the uniform parameters (any batch of instants is shorter)
+_LONGEST = 2 ** 48
+
+
 class _Rows:
     """Batch rows solved together: parameters, excitation, rest values, scales."""
 
@@ -147,6 +151,10 @@ class _Rows:
         # per element parameter: its value where equal in every row (None where it varies)
         self._uniform = [{k: (float(v[0]) if np.size(v) and np.all(v == v.flat[0]) else None) for k, v in ep.items()}
                          for ep in prep.eparams]
+        #: the uniform parameters as read-only views of one value (stride 0), long enough for any batch: a
+        #: batch of N instants reads the first N (shared with the rows taken)
+        self._views = [{k: np.broadcast_to(np.float64(u), (_LONGEST,)) for k, u in un.items() if u is not None}
+                       for un in self._uniform]
 
     def memo(self, key, make):
         """``make()`` cached per key while ``omega`` is the same array (continuation changes it)."""
@@ -169,7 +177,7 @@ class _Rows:
         new.rscale = None if self.rscale is None else self.rscale[idx]
         new._flat = {}
         new._memo = {}
-        new._uniform = self._uniform
+        new._uniform, new._views = self._uniform, self._views
         return new
 
     def flat(self, M: int, k0: bool = True) -> Prepared:
@@ -191,16 +199,14 @@ class _Rows:
                 N = self.R * M
                 done: dict = {}
 
-                def rep(v, u):
-                    if u is not None:
-                        return np.broadcast_to(np.float64(u), (N,))
+                def rep(v):
                     got = done.get(id(v))
                     if got is None:
                         got = done[id(v)] = np.repeat(v, M)
                     return got
                 self._flat = {key: replace(p, B=N, K0=np.zeros((0, m, m)), areas=np.repeat(p.areas, M, axis=0),
-                                           eparams=[{k: rep(v, un[k]) for k, v in ep.items()}
-                                                    for ep, un in zip(p.eparams, self._uniform)])}
+                                           eparams=[{k: vw[k][:N] if k in vw else rep(v) for k, v in ep.items()}
+                                                    for ep, vw in zip(p.eparams, self._views)])}
         return self._flat[key]
 
 # ---------------------------------------------------------------------------
