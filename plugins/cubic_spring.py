@@ -34,6 +34,14 @@ def monotonicity_problem(b1, b2, b3) -> str | None:
     return None
 
 
+def _single(x):
+    """A parameter array that holds one value (a stride-0 view, as the solvers pass uniform parameters) as
+    its first entry, so that arithmetic among parameters costs one operation, not one per instant."""
+    if isinstance(x, np.ndarray) and x.ndim == 1 and x.size and x.strides[0] == 0:
+        return x[:1]
+    return x
+
+
 class CubicComplianceSpring(MechanicalElement):
     """Chamber wall spring equivalent to the cubic volume law (model IV).
 
@@ -65,8 +73,8 @@ class CubicComplianceSpring(MechanicalElement):
 
     def pressure(self, p, u):
         """Absolute chamber pressure [Pa] at wall displacement u [m] (real root of eq. 16)."""
-        b3, b2, b1 = p["beta_C3"], p["beta_C2"], p["beta_C1"]
-        c0 = p["beta_C0"] - p["V_c0"] - p["A_c"] * u
+        b3, b2, b1 = _single(p["beta_C3"]), _single(p["beta_C2"]), _single(p["beta_C1"])
+        c0 = _single(p["beta_C0"]) - _single(p["V_c0"]) - _single(p["A_c"]) * u
         # depressed cubic t^3 + P t + Q = 0 with p = t - b2/(3 b3); powers written as products (hot path)
         i3 = 1.0 / (3.0 * b3)
         shift = b2 * i3

@@ -32,6 +32,11 @@ class TanhFriction(MechanicalElement):
         t = np.tanh(p["sigma"] * v)
         return 0.0, p["mu"] * p["sigma"] * (1.0 - t * t), 0.0
 
+    def force_and_partials(self, p, u, v, d, z):
+        """Force and its velocity slope from one ``tanh``."""
+        t = np.tanh(p["sigma"] * v)
+        return p["mu"] * t, (0.0, p["mu"] * p["sigma"] * (1.0 - t * t), 0.0)
+
     def impedance(self, p, s):
         return p["mu"] * p["sigma"] * np.asarray(s, dtype=complex)
 

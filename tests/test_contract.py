@@ -505,27 +505,32 @@ def test_model_using_a_broken_plugin_exits_4(fake_plugins, tmp_path):
     assert res.exit_code == 4, res.output
 
 
-def test_force_and_partials_that_differ_from_force_and_partials_fail_the_hooks_check():
-    """An element whose joint force_and_partials disagrees with its own force() / partials() is caught."""
-    base = registry.get("cubic_compliance_spring")
-    params = BASELINE["cubic_compliance_spring"][0][1]
+@pytest.mark.parametrize("name, slope", [("cubic_compliance_spring", "dF/du"), ("tanh_friction", "dF/dv")])
+def test_force_and_partials_that_differ_from_force_and_partials_fail_the_hooks_check(name, slope):
+    """An element whose joint force_and_partials disagrees with its own force() / partials() is caught (the
+    built-ins that override it: the cubic spring's stiffness, the friction's velocity slope)."""
+    base = registry.get(name)
+    params = BASELINE[name][0][1]
+    index = ("dF/du", "dF/dv").index(slope)
 
     class Stiffer(base):
-        type_name = "stiffer_cubic_spring"
+        type_name = "stiffer_" + name
 
         def force_and_partials(self, p, u, v, d, z):
-            F, (fu, fv, fd) = super().force_and_partials(p, u, v, d, z)
-            return F, (1.01 * fu, fv, fd)
+            F, parts = super().force_and_partials(p, u, v, d, z)
+            parts = list(parts)
+            parts[index] = 1.01 * parts[index]
+            return F, tuple(parts)
 
     class Shifted(base):
-        type_name = "shifted_cubic_spring"
+        type_name = "shifted_" + name
 
         def force_and_partials(self, p, u, v, d, z):
             F, parts = super().force_and_partials(p, u, v, d, z)
             return F + 1e-3 * abs(F), parts
 
     assert check_element(base, params, checks=("hooks",)).passed
-    for cls, what in ((Stiffer, "dF/du"), (Shifted, "its force")):
+    for cls, what in ((Stiffer, slope), (Shifted, "its force")):
         report = check_element(cls, params, checks=("hooks",), raise_on_failure=False)
         assert not report.passed
         assert any(what in p and "force_and_partials" in p for p in report["hooks"].problems), report["hooks"].problems

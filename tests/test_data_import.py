@@ -101,10 +101,14 @@ def reference_fit():
 def test_rig_file_fits_model_ii_like_the_shipped_data(rig_files, reference_fit, kind):
     got = _per_amplitude_ii(load_measured(rig_files[kind]))
     assert sorted(got) == sorted(reference_fit) == pytest.approx([1e-4, 5e-4, 1e-3, 2e-3])
+    # a parameter pinned at a bound (k_r at 2 mm: 2e-5 N/m, where eta_r carries the stiffness) is fixed only
+    # to rounding: it is compared on the scale it takes at the other amplitudes (1e-9 of it), the rest to 1e-6
+    scale = {name: max(abs(values[name]) for values in reference_fit.values())
+             for name in next(iter(reference_fit.values()))}
     for a, values in reference_fit.items():
         assert values["k_r"] != pytest.approx(1e6, rel=1e-3)           # the fit moved off the start value
         for name, v in values.items():
-            assert got[a][name] == pytest.approx(v, rel=1e-6), (a, name)
+            assert got[a][name] == pytest.approx(v, rel=1e-6, abs=1e-9 * scale[name]), (a, name)
 
 
 # --- headers ------------------------------------------------------------------------

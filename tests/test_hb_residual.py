@@ -243,11 +243,21 @@ SPLIT_CASES = [pytest.param(n, k, id=f"{n}-{'kernel' if k else 'assembler'}") fo
 
 
 def _split_of(name, kernel):
+    """The split form of the state Jacobian and, assembled without the split, the dense one."""
     hb, rows, Z, Y = _setup(name, kernel)
+    system = hb.evaluate(rows, Z, Y, H, jac=True)["J_system"]
+    hb.state_system = lambda H, hz, hd: None           # the same evaluation, assembled dense
     ev = hb.evaluate(rows, Z, Y, H, jac=True)
-    split = ev["J_split"]
-    assert split is not None
-    return hb, ev["J"], split, Z.shape
+    assert "J_system" not in ev
+    return system, ev["J"], system.split, Z.shape
+
+
+@pytest.mark.parametrize("name, kernel", SPLIT_CASES)
+def test_split_assembly_is_the_dense_jacobian(name, kernel):
+    # the rows of the states eliminated first are written as 2 x 2 blocks, the others whole: together the
+    # same matrix as the dense assembly
+    system, J, split, _ = _split_of(name, kernel)
+    np.testing.assert_allclose(system.dense(), J, rtol=0, atol=1e-14 * np.max(np.abs(J)))
 
 
 @pytest.mark.parametrize("name, kernel", SPLIT_CASES)
@@ -255,7 +265,7 @@ def test_split_states_couple_each_harmonic_to_itself_and_not_to_one_another(name
     # the structure the split solve relies on, read off the assembled Jacobian: a row of a chosen state at
     # harmonic k (cosine or sine) has entries in the columns of harmonic k only, and none in the columns of
     # another chosen state
-    hb, J, split, (R, n_s, N1) = _split_of(name, kernel)
+    system, J, split, (R, n_s, N1) = _split_of(name, kernel)
     chosen = sorted(set((split.ca // N1).reshape(-1).tolist()))
     assert chosen
     for l in chosen:
@@ -271,17 +281,17 @@ def test_split_states_couple_each_harmonic_to_itself_and_not_to_one_another(name
 
 @pytest.mark.parametrize("name, kernel", SPLIT_CASES)
 def test_split_solve_equals_the_dense_solve(name, kernel):
-    hb, J, split, (R, n_s, N1) = _split_of(name, kernel)
+    system, J, split, (R, n_s, N1) = _split_of(name, kernel)
     b = np.random.default_rng(4).standard_normal((R, n_s * N1, 3))
     want = np.linalg.solve(J, b)
-    got = split.solve(J, b)
-    np.testing.assert_allclose(got, want, rtol=0, atol=1e-10 * np.max(np.abs(want)))
+    for got in (system.solve(b), split.solve(J, b)):
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-10 * np.max(np.abs(want)))
 
 
 def test_split_solve_falls_back_to_the_whole_system_where_a_block_is_singular():
     # a zero 2 x 2 block (the row then reads only the other states) leaves J regular but the elimination
     # impossible: that row is solved whole, the other rows still by the split
-    hb, J, split, (R, n_s, N1) = _split_of("IV-1", True)
+    system, J, split, (R, n_s, N1) = _split_of("IV-1", True)
     J = J.copy()
     r0, c = split.ca[0, 0], split.cb[0, 0]
     J[0, r0, r0] = J[0, r0, c] = J[0, c, r0] = J[0, c, c] = 0.0
@@ -297,7 +307,7 @@ def test_newton_steps_are_the_same_with_and_without_the_split():
     ev = hb.evaluate(rows, Z, Y, H, jac=True)
     dZ, dY, good = hb.step(rows, ev, H, M)
     whole = dict(ev)
-    whole["J_split"] = None
+    whole["J"] = whole.pop("J_system").dense()
     dZw, dYw, goodw = hb.step(rows, whole, H, M)
     assert good.all() and goodw.all()
     np.testing.assert_allclose(dZ, dZw, rtol=0, atol=1e-10 * np.max(np.abs(dZw)))

@@ -212,7 +212,8 @@ def test_decoupler_orifice_between_the_chambers(tmp_path):
     assert "q[decoupler]" in names
     prep = asm.prepare(m.parameters.evaluate(np.array([1e-3])), 1)
     y = dict(zip(names, asm.rest_unknowns(prep)[0]))      # what `bushframe validate` and every time solver do
-    assert y["q[decoupler]"] == 0.0
+    # no flow at rest, to rounding (-5e-46 m^3/s seen on an AMD EPYC; a sweep's flows are 1e-6 m^3/s and more)
+    assert abs(y["q[decoupler]"]) < 1e-20
     assert y["p[chamber1]"] == pytest.approx(1.213e5, rel=1e-6) and y["p[chamber2]"] == y["p[chamber1]"]
     f = np.array([1.0, 5.0, 12.0, 30.0, 50.0])
     s = 2j * np.pi * f

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from .fourier import _analyse, _ddt, _ddt_rows, _frac_coeffs, _frac_cols, _product_matrix, _synth
-from .linalg import _gmres, _solve_small
+from .linalg import _gmres, _solve_small, _SplitJacobian
 from .structure import _Rows
 
 
@@ -95,8 +95,8 @@ class _Jacobian:
             return None
         return self.structure.harmonic_split(H, states)
 
-    def assemble_jacobian(self, rows: _Rows, H: int, hz: dict, hd: dict, com: dict) -> np.ndarray:
-        """State Jacobian (R, n_s N1, n_s N1) from sparse partials.
+    def assemble_jacobian(self, rows: _Rows, H: int, hz: dict, hd: dict, com: dict, split=None):
+        """State Jacobian (R, n_s N1, n_s N1) from sparse partials, or its split form.
 
         ``hz`` ``(state, state) ->`` and ``hd`` ``(state, j) ->`` values of
         the eliminated rate partials (floats or ``(R, 1)`` arrays for
@@ -106,29 +106,39 @@ class _Jacobian:
         compliance states) on the diagonal, ``-T(h_z)`` and ``-T(h_d) Lambda``
         with ``T`` the product matrices of the time-varying partials and
         scaled identities (``Lambda``) for the constant ones, the invariants
-        in the pivots' mean rows.
+        in the pivots' mean rows. With ``split`` (:meth:`state_system`) the
+        rows of the other states are written so, the rows of the states
+        ``split.states`` as their 2 x 2 blocks per harmonic and their mean
+        rows: a :class:`~.linalg._SplitJacobian`.
         """
         structure = self.structure
         R, n_s = rows.R, structure.n_s
         N1 = 2 * H + 1
-        J = np.zeros((R, n_s, N1, n_s, N1))
+        whole = tuple(range(n_s)) if split is None else split.others
+        at = {l: i for i, l in enumerate(whole)}
+        n_mean = 0 if split is None else len(split.states)
+        JV = np.zeros((R, len(whole) * N1 + n_mean, n_s * N1))     # the rows kept whole, then the means of S
         if n_s == 0:
-            return J.reshape(R, 0, 0)
+            return JV.reshape(R, 0, 0)
+        J = JV[:, :len(whole) * N1].reshape(R, len(whole), N1, n_s, N1)
         varying = [(("d",) + key, v) for key, v in hd.items() if _varies(v)]
         varying += [(("c", l, None), v) for l, v in com.items()]
         blocks = _product_matrix(np.stack([v for _, v in varying], axis=1), H) if varying else None
         T_of = {key: blocks[:, n] for n, (key, _) in enumerate(varying)}
         ia, ib = 1 + np.arange(H), H + 1 + np.arange(H)
         fe = structure.fe
-        if len(fe):
-            mc, ms = _frac_coeffs(rows.omega, rows.alpha[:, np.asarray(fe)], H)
+        mc, ms = _frac_coeffs(rows.omega, rows.alpha[:, np.asarray(fe)], H) if len(fe) else (None, None)
         for (l, k), v in hz.items():
-            Jlk = J[:, l, :, k, :]
+            if l not in at:
+                continue
+            Jlk = J[:, at[l], :, k, :]
             if _varies(v):
                 _product_matrix(v, H, out=Jlk, sign=-1.0)
             else:
                 _diagonal(Jlk)[...] -= _per_row(v, R)
         for (l, j), v in hd.items():
+            if l not in at:
+                continue
             f = fe[j]
             if ("d", l, j) in T_of:
                 TL = _frac_cols(T_of[("d", l, j)][:, None, None], mc[:, j:j + 1], ms[:, j:j + 1])[:, 0, 0]
@@ -136,7 +146,7 @@ class _Jacobian:
                 TL = None
                 c = _per_row(v, R)
             for lp in np.flatnonzero(structure.Cf[f]):
-                Jl = J[:, l, :, lp, :]
+                Jl = J[:, at[l], :, lp, :]
                 if TL is not None:
                     Jl -= structure.Cf[f, lp] * TL
                     continue
@@ -146,22 +156,68 @@ class _Jacobian:
                 Jl[:, ia, ib] -= w * ms[:, j]
                 Jl[:, ib, ia] += w * ms[:, j]
         kw = rows.omega[:, None] * np.arange(1, H + 1)
-        for l in range(n_s):
-            Jll = J[:, l, :, l, :]
+        for l, i in at.items():
+            Jll = J[:, i, :, l, :]
             if structure.is_com[l]:
                 Jll += _ddt_rows(T_of[("c", l, None)], rows.omega)
             else:
                 Jll[:, ia, ib] += kw
                 Jll[:, ib, ia] -= kw
+        means = JV[:, len(whole) * N1:].reshape(R, n_mean, n_s, N1)
         for inv in structure.invariants:
             p = inv["pivot"]
-            J[:, p, 0] = 0.0
+            row = J[:, at[p], 0] if p in at else means[:, split.states.index(p)]
+            row[...] = 0.0
             for l, t, s in inv["u"]:
-                J[:, p, 0, l, 0] += s * rows.prep.areas[:, t]
+                row[:, l, 0] += s * rows.prep.areas[:, t]
             for k, s in inv["c"]:
                 l = self.asm.layout.z_com_pressure[k]
-                J[:, p, 0, l, :] += s * T_of[("c", l, None)][:, 0, :]
-        return J.reshape(R, n_s * N1, n_s * N1)
+                row[:, l, :] += s * T_of[("c", l, None)][:, 0, :]
+        if split is None:
+            return JV.reshape(R, n_s * N1, n_s * N1)
+        return self._split_rows(rows, H, hz, hd, split, JV, kw, mc, ms)
+
+    def _split_rows(self, rows: _Rows, H: int, hz: dict, hd: dict, split, JV, kw, mc, ms):
+        """The :class:`~.linalg._SplitJacobian` of :meth:`assemble_jacobian`: the rows of ``split.states``.
+
+        A row of such a state at harmonic k reads ``alpha a_k + beta b_k``
+        (cosine row) and ``-beta a_k + alpha b_k`` (sine row) of every state
+        it couples to: ``alpha = -h_z - sum_j h_d Cf mc`` and ``beta = k w
+        (itself) - sum_j h_d Cf ms``; the mean rows are in ``JV`` (``-h_z``
+        at the means here, except in an invariant's row, which
+        :meth:`assemble_jacobian` wrote whole, as in the dense form).
+        """
+        structure = self.structure
+        R, n_s, N1 = rows.R, structure.n_s, 2 * H + 1
+        S = split.states
+        nS, n_whole = len(S), len(split.others) * N1
+        means = JV[:, n_whole:].reshape(R, nS, n_s, N1)
+        pivots = {inv["pivot"] for inv in structure.invariants}
+        alpha = np.zeros((R, nS, n_s, H))
+        beta = np.zeros((R, nS, n_s, H))
+        for i, l in enumerate(S):
+            beta[:, i, l] += kw
+        for (l, k), v in hz.items():
+            if l in S:
+                i = S.index(l)
+                c = _per_row(v, R)
+                alpha[:, i, k] -= c
+                if l not in pivots:
+                    means[:, i, k, 0] -= np.reshape(c, (-1,)) if np.ndim(c) else c
+        for (l, j), v in hd.items():
+            if l in S:
+                i, f = S.index(l), structure.fe[j]
+                c = _per_row(v, R)
+                for lp in np.flatnonzero(structure.Cf[f]):
+                    w = structure.Cf[f, lp] * c
+                    alpha[:, i, lp] -= w * mc[:, j]
+                    beta[:, i, lp] -= w * ms[:, j]
+        own = np.arange(nS)
+        a, p = alpha[:, own, S], beta[:, own, S]                             # (R, n_S, H)
+        others = list(split.others)
+        ra = np.concatenate([alpha[:, :, others], beta[:, :, others]], axis=2)
+        rb = np.concatenate([-beta[:, :, others], alpha[:, :, others]], axis=2)
+        return _SplitJacobian(split, JV, a, p, -p, a.copy(), ra, rb)
 
     # ---------------------------------------------------------------- matrix-free Newton system
     def matvec(self, rows: _Rows, lin: dict, H: int, M: int, dZ: np.ndarray) -> np.ndarray:

@@ -376,8 +376,10 @@ class _Kernel:
                 return self._substitute_dense(coef, b, R, M, q)
             r, c = br[0], bc[0]
             piv = coef[(r, c)]
-            row = [v for (rr, _), v in coef.items() if rr == r]
-            scale = np.max(np.abs(np.broadcast_arrays(*row)), axis=0) if len(row) > 1 else np.abs(piv)
+            scale = None                                      # the row's largest entry, per instant
+            for (rr, _), v in coef.items():
+                if rr == r:
+                    scale = np.abs(v) if scale is None else np.maximum(scale, np.abs(v))
             if np.any(np.abs(piv) <= 1e-13 * scale):
                 return self._substitute_dense(coef, b, R, M, q)
             inv = 1.0 / piv

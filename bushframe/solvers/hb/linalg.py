@@ -114,7 +114,7 @@ class _TriSolve:
 
 
 class _HarmonicSplit:
-    """The state Newton system with the one-harmonic rows of some states eliminated first.
+    """Which unknowns of the state Newton system are eliminated first, and in what order the rest are solved.
 
     A state whose rows of the Jacobian hold only ``D``, scaled identities and
     fractional factors (constant rate partials, not a compliance state)
@@ -124,8 +124,8 @@ class _HarmonicSplit:
     ``A_lk [a, b]_lk + (the other states' a_k, b_k) = rhs`` with one 2 x 2
     block ``A_lk`` per state and harmonic. Eliminating them leaves the Schur
     complement on ``V`` (every coefficient of the other states and the means
-    of ``S``), a much smaller dense system; the ``S`` coefficients follow from
-    the 2 x 2 blocks. The states come from the partials
+    of ``S``), a much smaller dense system (:class:`_SplitJacobian`). The
+    states come from the partials
     (:meth:`_Jacobian.state_system <bushframe.solvers.hb.jacobian._Jacobian.state_system>`).
 
     Parameters
@@ -136,22 +136,24 @@ class _HarmonicSplit:
         The states ``S`` (one-harmonic rows, no coupling among them).
     """
 
-    #: largest 1-norm condition number of a 2 x 2 block before a row is solved whole
-    MAX_CONDITION = 1e10
-    #: largest growth of the Schur complement over the Jacobian's entries before a row is solved whole
-    MAX_GROWTH = 1e8
-
     def __init__(self, n_s: int, H: int, states):
         N1 = 2 * H + 1
         k = np.arange(1, H + 1)[None, :]
-        S = np.asarray(states, dtype=np.intp)
-        others = np.setdiff1d(np.arange(n_s), S)
+        self.n_s, self.H = n_s, H
+        self.states = tuple(int(l) for l in states)
+        S = np.asarray(self.states, dtype=np.intp)
+        #: the other states, whose rows are kept whole
+        self.others = tuple(int(l) for l in np.setdiff1d(np.arange(n_s), S))
+        others = np.asarray(self.others, dtype=np.intp)
         #: flat indices (n_S, H) of the cosine and the sine coefficients of the states S
         self.ca, self.cb = S[:, None] * N1 + k, S[:, None] * N1 + H + k
         keep = np.ones(n_s * N1, dtype=bool)
         keep[self.ca.reshape(-1)] = keep[self.cb.reshape(-1)] = False
-        #: flat indices of the unknowns V that stay
+        #: flat indices of the unknowns V that stay (the columns of the complement, in this order)
         self.v = np.flatnonzero(keep)
+        #: flat indices of the equations of the complement, in the order of its rows: every row of the other
+        #: states, then the mean rows of S
+        self.eq = np.concatenate([(others[:, None] * N1 + np.arange(N1)).reshape(-1), S * N1])
         #: flat indices (2 n_V, H) of the other states' cosine then sine coefficients of harmonic k, and their
         #: positions in v
         self.w = np.concatenate([others[:, None] * N1 + k, others[:, None] * N1 + H + k])
@@ -160,35 +162,90 @@ class _HarmonicSplit:
         self.w_in_v = where[self.w]
 
     def solve(self, J: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """``J^-1 b`` for J (R, N, N), b (R, N, q) through the Schur complement on ``V``.
+        """``J^-1 b`` for a dense J (R, N, N) with this structure, b (R, N, q) (:meth:`_SplitJacobian.solve`)."""
+        return _SplitJacobian.from_dense(self, J).solve(b)
+
+
+class _SplitJacobian:
+    """The state Jacobian of :class:`_HarmonicSplit` ``split`` in split form, and its solve.
+
+    ``JV`` (R, len(split.eq), N): the rows ``split.eq`` whole; ``a``, ``p``,
+    ``c``, ``d`` (R, n_S, H): the 2 x 2 blocks ``[[a, p], [c, d]]`` of the
+    rows and columns (cosine, sine) of harmonic k of each state of S;
+    ``ra``, ``rb`` (R, n_S, 2 n_V, H): the entries of the cosine and the sine
+    rows in the columns ``split.w`` (the other states at the same harmonic).
+    Every other entry of the rows of S is zero.
+    """
+
+    #: largest 1-norm condition number of a 2 x 2 block before a row is solved whole
+    MAX_CONDITION = 1e10
+    #: largest growth of the Schur complement over the Jacobian's entries before a row is solved whole
+    MAX_GROWTH = 1e8
+
+    def __init__(self, split: _HarmonicSplit, JV, a, p, c, d, ra, rb):
+        self.split = split
+        self.JV, self.a, self.p, self.c, self.d, self.ra, self.rb = JV, a, p, c, d, ra, rb
+        self.R = JV.shape[0]
+
+    @classmethod
+    def from_dense(cls, split: _HarmonicSplit, J: np.ndarray) -> "_SplitJacobian":
+        """The split form of a dense J (R, N, N) whose rows of S have the structure (not checked)."""
+        ca, cb, w = split.ca, split.cb, split.w
+        return cls(split, J[:, split.eq], J[:, ca, ca], J[:, ca, cb], J[:, cb, ca], J[:, cb, cb],
+                   J[:, ca[:, None, :], w[None]], J[:, cb[:, None, :], w[None]])
+
+    def take(self, idx) -> "_SplitJacobian":
+        """The rows (batch rows) ``idx``."""
+        return _SplitJacobian(self.split, *(x[idx] for x in (self.JV, self.a, self.p, self.c, self.d,
+                                                              self.ra, self.rb)))
+
+    def finite(self) -> np.ndarray:
+        """Per batch row: whether every entry is finite."""
+        return np.all([np.all(np.isfinite(x.reshape(self.R, -1)), axis=1)
+                       for x in (self.JV, self.a, self.p, self.c, self.d, self.ra, self.rb)], axis=0)
+
+    def dense(self) -> np.ndarray:
+        """The dense Jacobian (R, N, N)."""
+        sp = self.split
+        ca, cb, w = sp.ca, sp.cb, sp.w
+        N = sp.n_s * (2 * sp.H + 1)
+        J = np.zeros((self.R, N, N))
+        J[:, sp.eq] = self.JV
+        J[:, ca, ca], J[:, ca, cb], J[:, cb, ca], J[:, cb, cb] = self.a, self.p, self.c, self.d
+        J[:, ca[:, None, :], w[None]] = self.ra
+        J[:, cb[:, None, :], w[None]] = self.rb
+        return J
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """``J^-1 b`` for b (R, N, q) through the Schur complement on ``V``.
 
         Rows with an ill-conditioned 2 x 2 block or a large growth of the
         complement, and batches with a singular complement, are solved whole
-        (:func:`_solve_small`).
+        (:func:`_solve_small` of :meth:`dense`).
         """
-        ca, cb, v, w, wv = self.ca, self.cb, self.v, self.w, self.w_in_v
-        a, p, c, d = J[:, ca, ca], J[:, ca, cb], J[:, cb, ca], J[:, cb, cb]      # the blocks [[a, p], [c, d]]
+        sp = self.split
+        ca, cb, v, wv = sp.ca, sp.cb, sp.v, sp.w_in_v
+        a, p, c, d, ra, rb, JV = self.a, self.p, self.c, self.d, self.ra, self.rb, self.JV
         with np.errstate(divide="ignore", invalid="ignore"):
             det = a * d - p * c
             cond = (np.maximum(np.abs(a) + np.abs(c), np.abs(p) + np.abs(d))
                     * np.maximum(np.abs(d) + np.abs(c), np.abs(p) + np.abs(a)) / np.abs(det))
             ia, ib, ic, id_ = d / det, -p / det, -c / det, a / det                  # (R, n_S, H)
-        ra, rb = J[:, ca[:, None, :], w[None]], J[:, cb[:, None, :], w[None]]    # (R, n_S, 2 n_V, H)
         xa_w, xb_w = ia[:, :, None] * ra + ib[:, :, None] * rb, ic[:, :, None] * ra + id_[:, :, None] * rb
         ba, bb = b[:, ca], b[:, cb]                                            # (R, n_S, H, q)
         xa_b, xb_b = ia[..., None] * ba + ib[..., None] * bb, ic[..., None] * ba + id_[..., None] * bb
-        va, vb = J[:, v[:, None, None], ca[None]], J[:, v[:, None, None], cb[None]]   # (R, n_v, n_S, H)
-        schur = J[:, v[:, None], v[None, :]]
-        top = np.max([np.max(np.abs(e), axis=tuple(range(1, e.ndim))) for e in (a, p, c, d, ra, rb, va, vb)]
-                     + [np.max(np.abs(schur), axis=(1, 2))], axis=0)         # before the update: every entry of J
+        va, vb = JV[:, :, ca], JV[:, :, cb]                                    # (R, n_v, n_S, H)
+        schur = JV[:, :, v]
+        top = np.max([_largest(x) for x in (a, p, c, d, ra, rb, JV)], axis=0)
         schur[:, :, wv] -= np.einsum("rvlh,rlwh->rvwh", va, xa_w) + np.einsum("rvlh,rlwh->rvwh", vb, xb_w)
-        rv = b[:, v] - np.einsum("rvlh,rlhq->rvq", va, xa_b) - np.einsum("rvlh,rlhq->rvq", vb, xb_b)
-        whole = ~((np.max(cond, axis=(1, 2)) <= self.MAX_CONDITION)
-                  & (np.max(np.abs(schur), axis=(1, 2)) <= self.MAX_GROWTH * top))
+        rv = b[:, sp.eq] - np.einsum("rvlh,rlhq->rvq", va, xa_b) - np.einsum("rvlh,rlhq->rvq", vb, xb_b)
+        whole = ~((np.max(cond, axis=(1, 2)) <= self.MAX_CONDITION) & (_largest(schur) <= self.MAX_GROWTH * top))
+        if np.any(whole):
+            schur[whole] = np.eye(len(v))
         try:
-            xv = np.linalg.solve(np.where(whole[:, None, None], np.eye(len(v)), schur), rv)
+            xv = np.linalg.solve(schur, rv)
         except np.linalg.LinAlgError:
-            return _solve_small(J, b)
+            return _solve_small(self.dense(), b)
         x = np.empty(b.shape)
         x[:, v] = xv
         xw = xv[:, wv]                                                          # (R, 2 n_V, H, q)
@@ -196,8 +253,14 @@ class _HarmonicSplit:
         x[:, cb] = xb_b - np.einsum("rlwh,rwhq->rlhq", xb_w, xw)
         bad = np.flatnonzero(whole)
         if len(bad):
-            x[bad] = _solve_small(J[bad], b[bad])
+            x[bad] = _solve_small(self.take(bad).dense(), b[bad])
         return x
+
+
+def _largest(x: np.ndarray) -> np.ndarray:
+    """``max |x|`` over all but the first axis, without the temporary of ``abs`` (NaN where x has one)."""
+    axes = tuple(range(1, x.ndim))
+    return np.maximum(np.max(x, axis=axes), -np.min(x, axis=axes))
 
 
 def _solve_small(A: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -58,16 +58,23 @@ class _Newton:
         R = rows.R
         N = structure.n_s * (2 * H + 1)
         good = np.all(np.isfinite(ev["Reff"].reshape(R, -1)), axis=1)
-        if N and "J" in ev:
+        if N and "J_system" in ev:
+            system = ev["J_system"]
+            rhs = -ev["Reff"].reshape(R, N, 1)
+            dZ = np.zeros((R, structure.n_s, 2 * H + 1))
+            good &= system.finite()
+            if np.all(good):
+                dZ[:] = system.solve(rhs)[..., 0].reshape(dZ.shape)
+            elif np.any(good):
+                dZ[good] = system.take(good).solve(rhs[good])[..., 0].reshape((-1,) + dZ.shape[1:])
+        elif N and "J" in ev:
             rhs = -ev["Reff"].reshape(R, N, 1)
             J = ev["J"]
             if not np.all(good):
                 J, rhs = J.copy(), rhs.copy()
                 J[~good] = np.eye(N)
                 rhs[~good] = 0.0
-            split = ev.get("J_split")
-            dZ = (_solve_small(J, rhs) if split is None else split.solve(J, rhs))[..., 0].reshape(
-                R, structure.n_s, 2 * H + 1)
+            dZ = _solve_small(J, rhs)[..., 0].reshape(R, structure.n_s, 2 * H + 1)
         elif N:
             good &= (np.all(np.isfinite(ev["hz"]), axis=(1, 2, 3)) & np.all(np.isfinite(ev["hd"]), axis=(1, 2, 3))
                      & np.all(np.isfinite(ev["gp"]), axis=(1, 2)))

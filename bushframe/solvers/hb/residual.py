@@ -85,9 +85,10 @@ class _Residual:
         ``Pmin`` (R,) lowest node pressure [Pa], ``phi`` (R,) merit and, with
         ``jac``, ``Reff`` (state residual after the elimination of y), ``Gt``
         (m, 1 + n_s + nfe, R*M) = ``r_y^-1 [r, r_z, r_d]`` (instants last) and
-        ``J`` (R, n_s N1, n_s N1) with ``J_split`` (the
-        :class:`~bushframe.solvers.hb.linalg._HarmonicSplit` its solves use,
-        or None) or, above ``dense_max`` unknowns, the
+        ``J`` (R, n_s N1, n_s N1) (held as ``J_system``, a
+        :class:`~bushframe.solvers.hb.linalg._SplitJacobian`, where states can
+        be eliminated first; ``J`` is then formed on first access) or, above
+        ``dense_max`` unknowns, the
         eliminated partials ``hz`` (R, n_s, n_s, M), ``hd`` (R, n_s, nfe, M)
         and ``gp`` (R, M, n_s) for the matrix-free solve. With ``full`` also
         ``F`` (R*M, n_mech) element forces, ``P`` (R*M, n_hyd) node pressures
@@ -153,8 +154,7 @@ class _Residual:
             return out
         if n_s * (2 * H + 1) <= self.settings.dense_max:
             com = {int(l): ins["gp"][l] for l in np.flatnonzero(structure.is_com)}
-            out["J"] = self.assemble_jacobian(rows, H, hz, hd, com)
-            out["J_split"] = self.state_system(H, hz, hd)
+            self._put_jacobian(out, rows, H, hz, hd, com)
         else:
             out["gp"] = gp
             out["hz"], out["hd"]                       # built now: the matrix-free solve reads them
@@ -184,10 +184,10 @@ class _Residual:
         Phi = self.invariant_values(rows, zt, gt, xs)
         Rs = Rg - _analyse(h.reshape(R, M, n_s).transpose(0, 2, 1), H)
         self.put_invariants(Rs, Phi)
-        out = {"Rs": Rs, "r": r.reshape(R, M, m), "FT": Rm[:, 1].reshape(R, M),
-               "Pmin": (Pn[:, 1:].reshape(R, -1).min(axis=1) if asm.layout.n_hyd_nodes > 1 else np.full(R, np.nan)),
-               "signals": {"z": z.T.reshape(n_s, R, M), "y": y.T.reshape(m, R, M), "x": xs, "xdot": vs,
-                           "F": F.T.reshape(F.shape[1], R, M)}}
+        pmin = Pn[:, 1:].reshape(R, -1).min(axis=1) if asm.layout.n_hyd_nodes > 1 else np.full(R, np.nan)
+        out = _Evaluation({"Rs": Rs, "r": r.reshape(R, M, m), "FT": Rm[:, 1].reshape(R, M), "Pmin": pmin,
+                           "signals": {"z": z.T.reshape(n_s, R, M), "y": y.T.reshape(m, R, M), "x": xs,
+                                       "xdot": vs, "F": F.T.reshape(F.shape[1], R, M)}})
         if full:
             out.update(F=F, Rm=Rm, P=Pn, z=z)
         if not need_jac:
@@ -198,6 +198,14 @@ class _Residual:
         if partials is None or not jac:
             return out
         return self._newton_system(rows, out, Rg, Phi, partials, gp, H, M, jacobian)
+
+    def _put_jacobian(self, out: dict, rows: _Rows, H: int, hz: dict, hd: dict, com: dict) -> None:
+        """The state Jacobian into the evaluation: ``J_system`` in split form where it has one, else ``J``."""
+        split = self.state_system(H, hz, hd)
+        if split is None:
+            out["J"] = self.assemble_jacobian(rows, H, hz, hd, com)
+        else:
+            out["J_system"] = self.assemble_jacobian(rows, H, hz, hd, com, split)
 
     def element_signals(self, ev: dict) -> dict:
         """Signals (element -> name -> (R, M)) of the diagnosed elements at the instants of an evaluation."""
@@ -262,9 +270,7 @@ class _Residual:
         if not jacobian:
             return out
         if n_s * (2 * H + 1) <= self.settings.dense_max:
-            hz_s, hd_s, com = self.sparse_partials(rows, M, hz, hd, gp)
-            out["J"] = self.assemble_jacobian(rows, H, hz_s, hd_s, com)
-            out["J_split"] = self.state_system(H, hz_s, hd_s)
+            self._put_jacobian(out, rows, H, *self.sparse_partials(rows, M, hz, hd, gp))
         else:
             out.update(hz=hz, hd=hd, gp=gp.reshape(R, M, n_s))
         return out

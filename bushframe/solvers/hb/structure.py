@@ -235,6 +235,8 @@ class _Evaluation(dict):
             for (i, j), v in self["_G"].items():
                 out[i, j] = v
             val = out.reshape(m, q, R * M)
+        elif key == "J" and "J_system" in self:
+            val = self["J_system"].dense()
         elif key in ("hz", "hd") and "_hz" in self:
             n_s, nfe, R, M = self["_partial_shape"]
             out = np.zeros((R, n_s, n_s if key == "hz" else nfe, M))
@@ -251,6 +253,8 @@ class _Evaluation(dict):
             return True
         if key == "Gt":
             return dict.__contains__(self, "_G")
+        if key == "J":
+            return dict.__contains__(self, "J_system")
         return False
 
 
@@ -273,6 +277,6 @@ def _ev_take(ev: dict, idx: np.ndarray, M: int) -> dict:
             out[k] = v[:2] + (len(idx), v[3])
         elif k == "_partial_shape":
             out[k] = v[:2] + (len(idx), v[3])
-        elif k == "J_split":
-            out[k] = v
+        elif k == "J_system":
+            out[k] = v.take(idx)
     return out
