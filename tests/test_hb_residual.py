@@ -312,3 +312,18 @@ def test_newton_steps_are_the_same_with_and_without_the_split():
     assert good.all() and goodw.all()
     np.testing.assert_allclose(dZ, dZw, rtol=0, atol=1e-10 * np.max(np.abs(dZw)))
     np.testing.assert_allclose(dY, dYw, rtol=0, atol=1e-10 * np.max(np.abs(dYw)))
+
+
+def test_a_row_with_a_non_finite_split_jacobian_gets_no_step_and_the_others_theirs():
+    hb, rows, Z, Y = _setup("IV-1", True)
+    ev = hb.evaluate(rows, Z, Y, H, jac=True)
+    dZ, _, good = hb.step(rows, ev, H, M)
+    bad = dict(ev)
+    system = ev["J_system"].take(np.arange(rows.R))
+    system.a = system.a.copy()
+    system.a[0, 0, 0] = np.nan
+    bad["J_system"] = system
+    dZb, dYb, goodb = hb.step(rows, bad, H, M)
+    assert good.all() and not goodb[0] and goodb[1:].all()
+    assert np.all(dZb[0] == 0.0)
+    np.testing.assert_allclose(dZb[1:], dZ[1:], rtol=0, atol=1e-12 * np.max(np.abs(dZ)))
