@@ -277,3 +277,21 @@ def test_shipped_models_have_a_unique_matching(name):
     prep = asm.prepare(m.parameters.evaluate(np.full(2, 1e-3)), 2)
     plan = asm.block_plan(prep)
     assert all(len(br) == 1 for lv in plan.levels for br, _ in lv.blocks)
+
+
+def test_rest_unknowns_are_solved_once_per_parameter_set_and_equal_the_rows_alone():
+    # IV-2's parameters depend on the amplitude: a sweep repeats 4 parameter sets over its frequencies; the
+    # chamber volumes at rest differ here too, so that the rest pressures differ between the sets
+    m = load_model(MODEL_DEFS / "IV-2.yaml")
+    asm = m.assembly()
+    amp = np.repeat([1e-4, 5e-4, 1e-3, 2e-3], 5)
+    values = m.parameters.evaluate(amp)
+    values["V_c0"] = values["V_c0"] * (1.0 + 1e-3 * np.repeat(np.arange(4), 5))
+    prep = asm.prepare(values, len(amp))
+    first, inverse = prep.distinct()
+    assert len(first) == 4 and np.array_equal(first[inverse], np.repeat([0, 5, 10, 15], 5))   # each row's set
+    y = asm.rest_unknowns(prep)
+    for b in range(len(amp)):
+        alone = asm.rest_unknowns(prep.take(np.array([b])))[0]
+        np.testing.assert_array_equal(y[b], alone)
+    assert not np.allclose(y[0], y[-1])          # the sets differ at rest (the chamber pressures)

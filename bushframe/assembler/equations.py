@@ -47,6 +47,14 @@ class Prepared:
                         self.K0[idx], self.areas[idx], self.linear_unknowns,
                         self.vdep, self.vstatic)
 
+    def distinct(self):
+        """Rows with distinct parameters: ``(first, inverse)``, ``take(first)`` holds each parameter set once and
+        row ``b`` is row ``inverse[b]`` of it (a sweep repeats each amplitude's parameters over its frequencies)."""
+        cols = [np.asarray(v, dtype=float).reshape(self.B, -1) for ep in self.eparams for v in ep.values()]
+        key = np.concatenate(cols + [self.areas.reshape(self.B, -1), self.K0.reshape(self.B, -1)], axis=1)
+        _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        return first, inverse.reshape(-1)
+
 
 @dataclass
 class Instant:
@@ -327,7 +335,10 @@ class Assembly:
         return dz
 
     def rest_unknowns(self, prep: Prepared) -> np.ndarray:
-        """Algebraic unknowns at rest (pressures p0 of preloaded chambers etc.)."""
+        """Algebraic unknowns at rest (pressures p0 of preloaded chambers etc.), solved once per parameter set."""
+        first, inverse = prep.distinct() if prep.B > 1 else (None, None)
+        if first is not None and len(first) < prep.B:
+            return self.rest_unknowns(prep.take(first))[inverse]
         lay = self.layout
         z = self.rest_state(prep)
         zero = np.zeros(prep.B)
