@@ -86,7 +86,7 @@ def _killer(log: Path, state: dict):
         if busy:
             pid, task = next(iter(busy.items()))
             os.kill(pid, signal.SIGKILL)
-            state.update(victim=pid, task=task)
+            state.update(victim=pid, task=task, received=set(finished))
     return on_task
 
 
@@ -122,7 +122,10 @@ def test_killed_worker_costs_only_its_task(study, serial, tmp_path, kind):
             break
     else:
         pytest.fail(f"in {_KILL_ATTEMPTS} runs the kill never landed while the victim was solving")
-    assert all(c == 1 for t, c in count.items() if t != state["task"])   # nothing else was recomputed
+    # nothing the parent had received (and written) was recomputed; a task the victim had finished but not yet
+    # sent (its result lived on the dead worker: with Dask, results wait on the worker until gathered) may be
+    recomputed = {t for t, c in count.items() if c > 1}
+    assert state["task"] in recomputed and not recomputed & state["received"], (recomputed, state)
     if kind == "processes":
         assert [loss["pid"] for loss in res.record["worker_losses"]] == [state["victim"]]
 
