@@ -15,7 +15,9 @@ that the drawing overlaps with writing the other outputs); the worker writes
 ``b"OK"`` plus the PNG bytes (or ``b"ER"`` plus a message) to stdout and
 exits. While it waits, the worker draws the figure once with stand-in
 curves (:func:`prepared_figure`: fonts, ticks and text caches), then draws
-the request's curves into it. A worker whose parent disappears sees its stdin close and exits.
+the request's curves into it; a request already there when matplotlib has
+loaded (within ``WAIT_BEFORE_PREPARING``) is drawn into a new figure at once
+(the same PNG). A worker whose parent disappears sees its stdin close and exits.
 ``BUSHFRAME_PLOT_WORKER=0`` disables the worker, and so does a process
 restricted to one CPU (nothing would run in parallel).
 
@@ -200,6 +202,20 @@ def draw_request(req: dict, fig=None) -> bytes:
     return figure_png(fill_stiffness_figure(fig, curves, np.asarray(thd, dtype=float), data, req.get("title")))
 
 
+#: how long [s] the worker waits for the request after its imports before it prepares a figure instead
+WAIT_BEFORE_PREPARING = 0.1
+
+
+def _ready(stream, timeout: float) -> bool:
+    """Whether ``stream`` has data (or its end) within ``timeout`` [s] (False where that cannot be known)."""
+    try:
+        import select  # noqa: PLC0415
+
+        return bool(select.select([stream], [], [], timeout)[0])
+    except (OSError, ValueError, TypeError, AttributeError):
+        return False
+
+
 def _main() -> int:  # pragma: no cover - runs in the worker process (covered by the CLI tests)
     import signal  # noqa: PLC0415
 
@@ -211,7 +227,9 @@ def _main() -> int:  # pragma: no cover - runs in the worker process (covered by
 
         for name in ("matplotlib.figure", "matplotlib.backends.backend_agg"):   # the point: while the parent solves
             importlib.import_module(name)
-        fig = prepared_figure()
+        # a request that is (about to be) there is drawn into a new figure at once; otherwise the wait is used
+        # to prepare one (a stand-in drawing: longer than a new figure, but the request then fills it faster)
+        fig = None if _ready(sys.stdin, WAIT_BEFORE_PREPARING) else prepared_figure()
         raw = sys.stdin.buffer.read()
         if not raw:
             return 0                       # the parent went away, or drew the figure itself

@@ -109,3 +109,23 @@ def test_the_worker_process_draws_the_in_process_png():
         worker.proc.wait(timeout=60)
     assert out[:2] == b"OK", out[:200]
     assert out[2:] == _fresh(req)
+
+
+def test_ready_sees_a_request_or_the_end_of_the_pipe_and_waits_no_longer_than_told():
+    # the worker draws into a new figure when the request is there (or the parent closed the pipe), and
+    # prepares a figure only when nothing came within the wait
+    import os
+    import time
+
+    r, w = os.pipe()
+    with os.fdopen(r, "rb") as reader, os.fdopen(w, "wb") as writer:
+        t0 = time.perf_counter()
+        assert not plot_worker._ready(reader, 0.05)
+        assert time.perf_counter() - t0 >= 0.04
+        writer.write(b"x")
+        writer.flush()
+        assert plot_worker._ready(reader, 0.0)
+        assert reader.read(1) == b"x"
+        writer.close()
+        assert plot_worker._ready(reader, 0.0)           # end of the pipe: read() returns at once
+    assert not plot_worker._ready(object(), 0.0)         # not a file: cannot be known
