@@ -14,6 +14,8 @@ which is less sensitive to other load on a shared machine.
   examples/data/measured_dynamic_stiffness.csv`` (RK4/GL, ``N_h = 512``,
   from the periodic start), and the same started from rest (``--solver-setting
   start=rest``, the previous behaviour) for the ratio;
+* the plot's worker process alone, its request waiting when it starts (the
+  floor of a ``run`` that draws);
 * writing the outputs of a finished sweep in-process (stiffness.csv, run.json;
   with and without the plot).
 
@@ -162,6 +164,33 @@ def test_readme_main_job(benchmark, out_dir, start):
            rounds=3 if start == "periodic" else 1)
     _check_run(out_dir, _reference_K("rk4gl", GRID_MM, GRID_HZ, **({} if start == "periodic" else {"start": "rest"})),
                plot=True)
+
+
+def test_plot_worker_alone(benchmark, finished_sweep):
+    """The plot's worker process with its request waiting when it starts: spawn, imports, drawing, the PNG
+    back. With the plot, ``run`` takes at least this long (the worker's path runs beside the command's)."""
+    import pickle  # noqa: PLC0415
+
+    from bushframe.plot_worker import plot_request  # noqa: PLC0415
+    from bushframe.plotting import stiffness_figure_png  # noqa: PLC0415
+
+    benchmark.group = "whole commands"
+    model, res, data, amps, freqs = finished_sweep
+    request = pickle.dumps(plot_request(res))
+    walls, pngs = [], []
+
+    def once():
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "bushframe.plot_worker"], input=request, capture_output=True)
+        walls.append(time.perf_counter() - t0)
+        assert proc.returncode == 0, proc.stderr
+        pngs.append(proc.stdout)
+
+    benchmark.pedantic(once, rounds=5, iterations=1, warmup_rounds=1)
+    benchmark.extra_info.update(command="python -m bushframe.plot_worker (request waiting)", wall_best=min(walls),
+                                wall_median=sorted(walls)[len(walls) // 2])
+    assert all(p[:2] == b"OK" for p in pngs)
+    assert pngs[-1][2:] == stiffness_figure_png(res)          # the in-process figure, byte for byte
 
 
 @pytest.fixture(scope="module")
