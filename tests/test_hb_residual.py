@@ -17,6 +17,7 @@ from bushframe.element import MechanicalElement, ParamSpec
 from bushframe.model import load_model
 from bushframe.registry import registry
 from bushframe.solvers.hb import HBSettings
+from bushframe.solvers.hb.linalg import _SplitJacobian
 from bushframe.solvers.hb.machinery import _HB
 from bushframe.solvers.hb.structure import _Rows
 from conftest import MODEL_DEFS
@@ -284,7 +285,7 @@ def test_split_solve_equals_the_dense_solve(name, kernel):
     system, J, split, (R, n_s, N1) = _split_of(name, kernel)
     b = np.random.default_rng(4).standard_normal((R, n_s * N1, 3))
     want = np.linalg.solve(J, b)
-    for got in (system.solve(b), split.solve(J, b)):
+    for got in (system.solve(b), _SplitJacobian.from_dense(split, J).solve(b)):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-10 * np.max(np.abs(want)))
 
 
@@ -297,15 +298,20 @@ def test_split_solve_falls_back_to_the_whole_system_where_a_block_is_singular():
     J[0, r0, r0] = J[0, r0, c] = J[0, c, r0] = J[0, c, c] = 0.0
     b = np.random.default_rng(5).standard_normal((R, n_s * N1, 1))
     want = np.linalg.solve(J, b)
-    got = split.solve(J, b)
+    got = _SplitJacobian.from_dense(split, J).solve(b)
     assert np.all(np.isfinite(got))
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-10 * np.max(np.abs(want)))
 
 
-def test_newton_steps_are_the_same_with_and_without_the_split():
+def _iv1_step():
+    """IV-1's machinery, rows, evaluation (split Jacobian) and Newton step ``(dZ, dY, good)`` there."""
     hb, rows, Z, Y = _setup("IV-1", True)
     ev = hb.evaluate(rows, Z, Y, H, jac=True)
-    dZ, dY, good = hb.step(rows, ev, H, M)
+    return hb, rows, ev, hb.step(rows, ev, H, M)
+
+
+def test_newton_steps_are_the_same_with_and_without_the_split():
+    hb, rows, ev, (dZ, dY, good) = _iv1_step()
     whole = dict(ev)
     whole["J"] = whole.pop("J_system").dense()
     dZw, dYw, goodw = hb.step(rows, whole, H, M)
@@ -315,9 +321,7 @@ def test_newton_steps_are_the_same_with_and_without_the_split():
 
 
 def test_a_row_with_a_non_finite_split_jacobian_gets_no_step_and_the_others_theirs():
-    hb, rows, Z, Y = _setup("IV-1", True)
-    ev = hb.evaluate(rows, Z, Y, H, jac=True)
-    dZ, _, good = hb.step(rows, ev, H, M)
+    hb, rows, ev, (dZ, _, good) = _iv1_step()
     bad = dict(ev)
     system = ev["J_system"].take(np.arange(rows.R))
     system.a = system.a.copy()

@@ -217,7 +217,7 @@ class _Jacobian:
         others = list(split.others)
         ra = np.concatenate([alpha[:, :, others], beta[:, :, others]], axis=2)
         rb = np.concatenate([-beta[:, :, others], alpha[:, :, others]], axis=2)
-        return _SplitJacobian(split, JV, a, p, -p, a.copy(), ra, rb)
+        return _SplitJacobian(split, JV, a, p, -p, a, ra, rb)      # [[a, p], [-p, a]]: solve only reads them
 
     # ---------------------------------------------------------------- matrix-free Newton system
     def matvec(self, rows: _Rows, lin: dict, H: int, M: int, dZ: np.ndarray) -> np.ndarray:

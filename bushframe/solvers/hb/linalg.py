@@ -161,10 +161,6 @@ class _HarmonicSplit:
         where[self.v] = np.arange(len(self.v))
         self.w_in_v = where[self.w]
 
-    def solve(self, J: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """``J^-1 b`` for a dense J (R, N, N) with this structure, b (R, N, q) (:meth:`_SplitJacobian.solve`)."""
-        return _SplitJacobian.from_dense(self, J).solve(b)
-
 
 class _SplitJacobian:
     """The state Jacobian of :class:`_HarmonicSplit` ``split`` in split form, and its solve.
@@ -203,6 +199,17 @@ class _SplitJacobian:
         """Per batch row: whether every entry is finite."""
         return np.all([np.all(np.isfinite(x.reshape(self.R, -1)), axis=1)
                        for x in (self.JV, self.a, self.p, self.c, self.d, self.ra, self.rb)], axis=0)
+
+    def solve_finite(self, b: np.ndarray):
+        """``(x, ok)``: :meth:`solve` on the rows whose Jacobian and ``b`` (R, N, q) are finite (``ok``), zero on
+        the others (what Newton's step and the sensitivities hand on for rows they then mark as failed)."""
+        ok = self.finite() & np.all(np.isfinite(b.reshape(self.R, -1)), axis=1)
+        if np.all(ok):
+            return self.solve(b), ok
+        x = np.zeros(b.shape)
+        if np.any(ok):
+            x[ok] = self.take(ok).solve(b[ok])
+        return x, ok
 
     def dense(self) -> np.ndarray:
         """The dense Jacobian (R, N, N)."""

@@ -59,14 +59,9 @@ class _Newton:
         N = structure.n_s * (2 * H + 1)
         good = np.all(np.isfinite(ev["Reff"].reshape(R, -1)), axis=1)
         if N and "J_system" in ev:
-            system = ev["J_system"]
-            rhs = -ev["Reff"].reshape(R, N, 1)
-            dZ = np.zeros((R, structure.n_s, 2 * H + 1))
-            good &= system.finite()
-            if np.all(good):
-                dZ[:] = system.solve(rhs)[..., 0].reshape(dZ.shape)
-            elif np.any(good):
-                dZ[good] = system.take(good).solve(rhs[good])[..., 0].reshape((-1,) + dZ.shape[1:])
+            x, ok = ev["J_system"].solve_finite(-ev["Reff"].reshape(R, N, 1))
+            good &= ok
+            dZ = x[..., 0].reshape(R, structure.n_s, 2 * H + 1)
         elif N and "J" in ev:
             rhs = -ev["Reff"].reshape(R, N, 1)
             J = ev["J"]

@@ -174,18 +174,14 @@ def _state_sensitivity(hb: _HB, rows: _Rows, ev: dict, dReff, H: int, M: int) ->
     if N == 0:
         return np.zeros((P, R, 0))
     rhs = -dReff.transpose(1, 2, 0)                       # (R, N, P)
-    finite = np.all(np.isfinite(rhs), axis=(1, 2))
     system = ev.get("J_system")
     if system is not None:                                # the split form (states eliminated first)
-        finite &= system.finite()
-        x = np.zeros(rhs.shape)
-        if np.any(finite):
-            x[finite] = system.take(finite).solve(rhs[finite])
+        x, finite = system.solve_finite(rhs)
     else:
         J = ev.get("J")
         if J is None:   # above dense_max Newton is matrix-free; the sensitivities assemble J once
             J = hb.jacobian(rows, H, M, ev["hz"], ev["hd"], ev["gp"])
-        finite &= np.all(np.isfinite(J), axis=(1, 2))
+        finite = np.all(np.isfinite(J), axis=(1, 2)) & np.all(np.isfinite(rhs), axis=(1, 2))
         J = np.where(finite[:, None, None], J, np.eye(N))
         x = _solve_small(J, np.where(finite[:, None, None], rhs, 0.0))
     x[~finite] = np.nan
